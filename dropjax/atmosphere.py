@@ -26,6 +26,8 @@ __all__ = [
     "standard_atmosphere",
     "standard_atmosphere_rho",
     "constant_rho",
+    "sutherland_mu",
+    "MU_SUTHERLAND",
 ]
 
 # Gas constant of dry air in ASPEN's documented density formula rho = p / (287.04 (T + 273.15))
@@ -47,6 +49,9 @@ _ISA_H1, _ISA_T1 = 11000.0, 216.65
 _ISA_H2, _ISA_L2 = 20000.0, 0.001
 # Paper's wind-tunnel (and simulation) density, NOTES.md sec. 1.
 TUNNEL_RHO = 1.235
+# Sutherland's law for air (White, Viscous Fluid Flow, 3rd ed., Table 1-2):
+# mu = mu0 (T / T0)^1.5 (T0 + S) / (T + S): (mu0 Pa s, T0 K, S K).
+MU_SUTHERLAND = (1.716e-5, 273.15, 110.4)
 
 
 def _xp(*args):
@@ -142,3 +147,13 @@ def constant_rho(z, rho: float = TUNNEL_RHO):
     """A constant density (default the paper's tunnel value 1.235 kg m^-3), shaped like z."""
     xp = _xp(z)
     return xp.zeros_like(z) + rho
+
+
+def sutherland_mu(T):
+    """Dynamic viscosity of air (Pa s) from temperature (K), Sutherland's law
+    mu = mu0 (T/T0)^1.5 (T0 + S)/(T + S) with (mu0, T0, S) = `MU_SUTHERLAND`
+    (1.716e-5 Pa s at 273.15 K, 1.789e-5 at the ISA's 288.15 K)."""
+    mu0, t0, s = MU_SUTHERLAND
+    if _xp(T) is np:
+        T = np.asarray(T, dtype=np.float64)
+    return mu0 * (T / t0) ** 1.5 * (t0 + s) / (T + s)

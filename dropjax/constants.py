@@ -1,7 +1,7 @@
 """Sonde, tunnel and physical constants, with where each comes from.
 
 All values are SI. They are plain Python floats here; code that uses them as
-physical parameters turns them into arrays (see `dropjax.params`), so that a
+physical parameters turns them into arrays (`dropjax.simconfig`), so that a
 changed value never recompiles and can be differentiated.
 
 Sources: Li & Miller (2013), "The variation of the GPS dropwindsonde drag
@@ -84,6 +84,30 @@ def inertia(case: str, mass: float = MASS, diameter: float = BODY_DIAMETER,
     raise ValueError(f"inertia.case: unknown inertia case {case!r}; choose one of {INERTIA_CASES}")
 
 
+#: Sonde presets, one table: name -> mass (kg), drag reference area (m^2), CD of the constant-CD
+#: fall law, and the source. `paper`: Li & Miller (2013) (mass derived above); `RD41`, `mini`:
+#: ASPEN's settings for the Vaisala RD41 and the mini sonde (NOTES section 1; the DropSondeMass,
+#: ChuteArea and DragCoef attributes of the QC files in shared/data); `NOAA-HRD`: the HRD setting
+#: quoted in NOTES section 1.
+SONDES: dict[str, dict] = {
+    "paper": {"mass": MASS, "area": AREA, "cd": CD_POINT,
+              "source": "Li & Miller (2013); mass from their I1"},
+    "RD41": {"mass": 0.320, "area": 0.0900, "cd": 0.61, "source": "ASPEN RD41 setting"},
+    "mini": {"mass": 0.158, "area": 0.0400, "cd": 0.61, "source": "ASPEN mini-sonde setting"},
+    "NOAA-HRD": {"mass": 0.430, "area": 0.0900, "cd": 0.63, "source": "NOAA HRD setting"},
+}
+
+
+def sonde_preset(name: str) -> dict:
+    """The preset `name` of `SONDES` (a copy)."""
+    if name not in SONDES:
+        raise ValueError(f"sonde.preset = {name!r}: unknown; choose one of {list(SONDES)}")
+    return dict(SONDES[name])
+
+
 def terminal_speed(mass: float, rho: float, area: float, cd: float, g: float = G) -> float:
-    """Still-air terminal fall speed of a point object, sqrt(2 m g / (rho A CD)) [m s^-1]."""
-    return math.sqrt(2.0 * mass * g / (rho * area * cd))
+    """Still-air terminal fall speed of a point object, sqrt(2 m g / (rho A CD)) [m s^-1]
+    (`dropjax.fall.terminal_speed` for arrays), as a Python float."""
+    from .fall import terminal_speed as vt
+
+    return float(vt(mass, rho, area, cd, g))
