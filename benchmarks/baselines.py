@@ -60,7 +60,7 @@ class Problem:
         field = np.asarray(wind.field)  # (nz, nt, 3)
         nz, nt, _ = field.shape
         comp = np.ascontiguousarray(np.moveaxis(field, 2, 0).reshape(3, nz * nt))
-        return cls(model=model_name, mass=f(params.mass), area=f(params.area), rho=f(params.rho),
+        return cls(model=model_name, mass=f(params.mass), area=f(params.area), rho=f(params.air.rho),
                    g=f(params.g), cd=f(params.cd), inertia=f(params.inertia),
                    half_length=f(params.half_length), alpha=np.asarray(itp.alpha, float),
                    values=np.asarray(itp.values, float),

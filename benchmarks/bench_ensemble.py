@@ -78,7 +78,7 @@ def main(argv=None):
     import numpy as np
 
     import baselines as bl
-    from dropjax import aero, constants as C, integrate, models, sharding, wind
+    from dropjax import aero, air, constants as C, integrate, models, sharding, wind
 
     info = bl.machine_info()
     print(f"devices: {jax.devices()}  load: {info.get('loadavg_1_5_15')}", flush=True)
@@ -94,7 +94,8 @@ def main(argv=None):
 
     def setup(name, dtype):
         f = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-        p = models.SondeParams(mass=f(C.MASS), area=f(C.AREA), rho=f(C.RHO_TUNNEL), g=f(C.G),
+        p = models.SondeParams(mass=f(C.MASS), area=f(C.AREA), g=f(C.G),
+                               air=air.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5)),
                                cd=f(C.CD_POINT), inertia=f(C.inertia("I1")),
                                half_length=f(C.HALF_LENGTH), aero=aero.load_table(dtype=dtype))
         g = wind.GriddedWind(f(uvw64), f(0.0), f(0.1), f(5.0), f(5.0))

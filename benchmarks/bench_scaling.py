@@ -47,7 +47,7 @@ def worker(spec: dict) -> dict:
 
     import baselines as bl
     from bench_ensemble import _define_winds
-    from dropjax import aero, constants as C, integrate, models, sharding, wind
+    from dropjax import aero, air, constants as C, integrate, models, sharding, wind
 
     dt, n_inner, n_save = 0.05, 10, 161
     nt, n, mode, name = spec["nt"], spec["n"], spec["mode"], spec["model"]
@@ -56,7 +56,8 @@ def worker(spec: dict) -> dict:
     uvw = bl.smooth_field(nt=nt)
     g = wind.GriddedWind(f(uvw), f(0.0), f(0.1), f(5.0), f(5.0))
     del uvw
-    p = models.SondeParams(mass=f(C.MASS), area=f(C.AREA), rho=f(C.RHO_TUNNEL), g=f(C.G),
+    p = models.SondeParams(mass=f(C.MASS), area=f(C.AREA), g=f(C.G),
+        air=air.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5)),
                            cd=f(C.CD_POINT), inertia=f(C.inertia("I1")),
                            half_length=f(C.HALF_LENGTH), aero=aero.load_table(dtype=dtype))
     vt = C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA,

@@ -9,19 +9,11 @@ defaults:
   - field: small
   - retrieval: find1   # the horizontal retrieval written to profiles.nc (all are scored)
   - vertical: eq19     # the vertical-wind retrieval written to profiles.nc (all are scored)
+  - sonde: paper       # paper | RD41 | mini | NOAA-HRD (dropjax/constants.py SONDES)
+  - air: constant      # constant (the paper) | isa | sounding (air.file=PATH)
+  - drag_law: paper    # paper | aspen | fitted (drag_law.file=PATH): CD x cd_scale x (Re/re_ref)^beta
   - _self_
   - experiment: null   # bundles of pinned overrides, e.g. experiment=paper (applied last)
-
-sonde:            # Li & Miller (2013); mass derived from their I1 (see dropjax/constants.py)
-  mass: 0.35          # kg
-  area: 0.0676        # m^2, reference area of the coefficients
-  half_length: 0.2045 # m, torque arm
-  diameter: 0.0686    # m, body cylinder (inertia cases)
-  height: 0.4089      # m
-
-air:
-  rho: 1.235          # kg m^-3, the tunnel's and the paper's simulation density
-  g: 9.8              # m s^-2
 
 integrator:
   dt: 0.05            # s, classical RK4 step (paper)

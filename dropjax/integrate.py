@@ -4,7 +4,8 @@
 scan over `n_save` saved samples, each an inner scan of `n_inner` RK4 steps of
 `dt` (0.05 s x 10 = 2 Hz by default). A sonde that reaches the ground is
 frozen by a mask (never a branch) and its landing time is interpolated within
-the step. `simulate_ensemble` is ONE jitted call, vmapped over release times.
+the step. `simulate_ensemble` is ONE jitted call, vmapped over release times;
+`simulate_batch` vmaps over whole sondes (parameters, air, wind, release, ground).
 
 Shapes and switches (`model`, `n_inner`, `n_save`) are static; every physical
 value (params, wind, dt, release height...) is a traced array, so changing a
@@ -130,3 +131,25 @@ def simulate_ensemble(model, params, wind, release_times, release: Release, dt, 
     one = lambda tr: simulate_drop(model, p, wind, tr, release, dt, n_inner, n_save,  # noqa: E731
                                    checkpoint=checkpoint)
     return jax.vmap(one)(release_times)
+
+
+@partial(jax.jit, static_argnames=("model", "n_inner", "n_save", "interp", "checkpoint"))
+def simulate_batch(model, params, wind, release_times, release: Release, z_ground, dt,
+                   n_inner: int, n_save: int, interp: str = "cubic",
+                   checkpoint: bool = False) -> Trajectory:
+    """Different sondes in one jitted call: each with its own parameters, air, drag law, wind,
+    release and ground height (the replay of measured falls).
+
+    **Arguments:** as `simulate_ensemble`, except that every leaf of `params`, `wind` and
+    `release`, and `release_times` and `z_ground` (m, where each sonde lands), has a leading
+    (n_sondes,) axis (pad per-sonde tables, e.g. soundings, to one length first). `dt` and
+    the static sizes are shared.
+
+    **Returns:** `Trajectory` with a leading (n_sondes,) axis.
+    """
+    def one(p, w, tr, rel, zg):
+        p = dataclasses.replace(p, aero=aero_mod.prepare(p.aero, interp))
+        return simulate_drop(model, p, w, tr, rel, dt, n_inner, n_save, z_ground=zg,
+                             checkpoint=checkpoint)
+
+    return jax.vmap(one)(params, wind, release_times, release, z_ground)

@@ -10,7 +10,10 @@ config before jit (`get_model`). It defines
   effective CD, the acceleration, the wind at the sonde).
 
 Physical values live in `SondeParams`, a pytree of arrays, so that changing a
-value never recompiles and can be differentiated. Code is written for ONE sonde;
+value never recompiles and can be differentiated. The air (`dropjax.air`: constant,
+ISA, a measured sounding) is evaluated at the sonde's height at every RK4 stage, and
+the drag coefficient goes through the drag law (`dropjax.fall.DragLaw`: a scale and a
+Reynolds-number exponent; the paper's constant law by default). Code is written for ONE sonde;
 the ensemble vmaps it (`dropjax.integrate`). Conventions: SI, z up, gravity
 (0, 0, -g); the relative wind m = wind - sonde velocity.
 
@@ -49,6 +52,7 @@ import jax
 import jax.numpy as jnp
 
 from . import aero as aero_mod
+from . import fall
 
 MODELS = ("point", "alternative")
 
@@ -58,21 +62,37 @@ MODELS = ("point", "alternative")
 class SondeParams:
     """Physical parameters of a sonde and its air, all arrays (scalars unless noted).
 
-    - `mass` kg; `area` reference area m^2; `rho` air density kg m^-3; `g` m s^-2.
+    - `mass` kg; `area` reference area m^2; `g` m s^-2.
+    - `air`: an air from `dropjax.air` (`ConstantAir`, `StandardAir`, `ProfileAir`) with
+      `density(z)` kg m^-3 and `viscosity(z)` Pa s.
     - `cd`: the point model's constant drag coefficient.
     - `inertia` kg m^2 and `half_length` (torque arm) m: the alternative model's rotation.
     - `aero`: the coefficient table (`AeroTable`) or, inside the integrator,
       its prepared `Interpolant`.
+    - `drag`: the drag law `fall.DragLaw` applied to CD (or CD(alpha)); None is the paper's
+      constant law (CD as given).
     """
 
     mass: jax.Array
     area: jax.Array
-    rho: jax.Array
+    air: object
     g: jax.Array
     cd: jax.Array
     inertia: jax.Array
     half_length: jax.Array
     aero: aero_mod.AeroTable | aero_mod.Interpolant
+    drag: fall.DragLaw | None = None
+
+
+def effective_cd(p: SondeParams, cd, rho, speed, z):
+    """CD through the sonde's drag law: `cd` unchanged without one; `cd x cd_scale` for a law
+    without the Reynolds factor; with it, Re = rho |m| d / mu(z), d = sqrt(4 A / pi)."""
+    if p.drag is None:
+        return cd
+    if not p.drag.reynolds:
+        return p.drag.cd(cd)
+    re = fall.reynolds_number(rho, speed, fall.chute_diameter(p.area), p.air.viscosity(z))
+    return p.drag.cd(cd, re)
 
 
 def safe_norm(v: jax.Array) -> jax.Array:
@@ -101,16 +121,19 @@ class PointModel:
     def _accel(self, t, y, p, wind):
         uvw = wind(t, y[2])
         m = uvw - y[3:6]
-        acc = 0.5 * p.rho * p.area * p.cd * safe_norm(m) * m / p.mass + _gravity(p, y[2])
-        return acc, uvw
+        rho = p.air.density(y[2])
+        speed = safe_norm(m)
+        cd = effective_cd(p, p.cd, rho, speed, y[2])
+        acc = 0.5 * rho * p.area * cd * speed * m / p.mass + _gravity(p, y[2])
+        return acc, uvw, cd
 
     def rhs(self, t, y, p, wind):
-        acc, _ = self._accel(t, y, p, wind)
+        acc, _, _ = self._accel(t, y, p, wind)
         return jnp.concatenate([y[3:6], acc])
 
     def diagnostics(self, t, y, p, wind):
-        acc, uvw = self._accel(t, y, p, wind)
-        return {"accel": acc, "wind": uvw, "cd": p.cd + 0.0 * y[2]}
+        acc, uvw, cd = self._accel(t, y, p, wind)
+        return {"accel": acc, "wind": uvw, "cd": cd + 0.0 * y[2]}
 
 
 def _inplane_angle(m: jax.Array):
@@ -150,9 +173,12 @@ class AlternativeModel:
         phi, vxz = _inplane_angle(m)
         alpha = _wrap(y[6] - phi)
         cd, cl, ct = aero_mod.coefficients(p.aero, alpha)
-        q = 0.5 * p.rho * p.area
+        rho = p.air.density(y[2])
+        q = 0.5 * rho * p.area
+        speed = safe_norm(m)
+        cd = effective_cd(p, cd, rho, speed, y[2])  # the drag law scales drag only (not CL, CT)
         lift_dir = jnp.stack([-m[2], 0.0 * m[1], m[0]])
-        force = q * (cd * safe_norm(m) * m + cl * vxz * lift_dir)
+        force = q * (cd * speed * m + cl * vxz * lift_dir)
         acc = force / p.mass + _gravity(p, y[2])
         domega = q * p.half_length * vxz * vxz * ct / p.inertia
         return acc, domega, alpha, cd, uvw

@@ -18,12 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import aero as aero_mod
+from . import air as air_mod
+from . import atmosphere as atm
 from . import constants as C
-from . import models
+from . import fall, models
 from . import wind as wind_mod
 from .integrate import Release
 
-WIND_KINDS = ("loglaw", "uniform", "shear", "gridded")
+WIND_KINDS = ("loglaw", "uniform", "shear", "gridded", "sounding")
+DRAG_LAWS = ("paper", "aspen", "fitted")
 PRECISIONS = ("float32", "float64")
 #: RK4's stability region reaches about 2.8 on the real and imaginary axes; we
 #: keep dt * (fastest rate) below this, with the fastest rate evaluated at twice
@@ -115,7 +118,7 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     half_length = ck.number("sonde.half_length", C.HALF_LENGTH)
     diameter = ck.number("sonde.diameter", C.BODY_DIAMETER)
     height = ck.number("sonde.height", C.BODY_HEIGHT)
-    rho = ck.number("air.rho", C.RHO_TUNNEL)
+    air_kind = ck.choice("air.kind", air_mod.AIR_KINDS, "constant")
     g = ck.number("air.g", C.G)
     cd = ck.number("model.cd", C.CD_POINT)
     dt = ck.number("integrator.dt", 0.05)
@@ -149,6 +152,8 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
                                         path=table_file, dtype=dtype if dtype in PRECISIONS else None)
     except ValueError as err:
         ck.errors.append(f"aero.table: {err}")
+    air = _build_air(ck, cfg, air_kind, dtype if dtype in PRECISIONS else None)
+    drag = build_drag_law(ck, cfg, dtype if dtype in PRECISIONS else None)
     if dtype == "float64" and not jax.config.jax_enable_x64:
         ck.errors.append("integrator.precision = 'float64' needs jax_enable_x64 (the entry points "
                          "set it; call jax.config.update('jax_enable_x64', True) first)")
@@ -160,7 +165,16 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     if abs(ratio - n_inner) > 1e-9 * max(1.0, ratio) or n_inner < 1:
         ck.errors.append(f"integrator.save_dt = {save_dt} is not a whole multiple of "
                          f"integrator.dt = {dt}")
-    vt = C.terminal_speed(mass, rho, area, min(cd, float(np.min(table.cd))))
+    # the densest air the sonde meets sets the fastest drag relaxation and pitch rate
+    if air_kind == "constant":  # the configured numbers themselves (as before air profiles)
+        rho = rho_rel = ck.number("air.rho", C.RHO_TUNNEL)
+        mu_rel = ck.number("air.mu", float(atm.sutherland_mu(288.15)))
+    else:
+        rho = float(np.max(air_mod_density(air, np.linspace(0.0, max(z_rel, 0.0), 64))))
+        rho_rel = float(air_mod_density(air, np.asarray([z_rel]))[0])
+        mu_rel = float(air_mod_viscosity(air, np.asarray([z_rel]))[0])
+    scale = float(drag.cd_scale) if drag is not None else 1.0
+    vt = C.terminal_speed(mass, rho, area, scale * min(cd, float(np.min(table.cd))))
     rates = {"drag relaxation 2g/V_t": 2 * g / vt}
     if model_name == "alternative":
         a = np.asarray(table.alpha, float)
@@ -195,25 +209,115 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     if vz_off is None:
         cd0 = cd if model_name == "point" else float(aero_mod.coefficients(
             aero_mod.prepare(table, interp), jnp.asarray(0.0, table.alpha.dtype))[0])
-        vz_off = -C.terminal_speed(mass, rho, area, cd0, g)
+        vz_off = -float(fall.fall_speed(mass, rho_rel, area, cd0, mu_rel, drag, g))
     else:
         vz_off = ck.number("release.vz_offset", positive=False)
     ck.fail_if_any()
 
     n = int(n_drops)
     release_times = np.linspace(t_first, t_last, n) if n > 1 else np.array([t_first])
-    params = models.SondeParams(mass=arr(mass), area=arr(area), rho=arr(rho), g=arr(g), cd=arr(cd),
-                                inertia=arr(inertia), half_length=arr(half_length), aero=table)
+    params = models.SondeParams(mass=arr(mass), area=arr(area), air=air, g=arr(g), cd=arr(cd),
+                                inertia=arr(inertia), half_length=arr(half_length), aero=table,
+                                drag=drag)
     meta = dict(model=model_name, inertia_case=case if inertia_value is None else "custom",
                 inertia_kg_m2=inertia, aero_flow=flow, interp=interp, wind=wind_kind, dt_s=dt,
-                save_dt_s=save_dt, precision=dtype, mass_kg=mass, area_m2=area, rho_kg_m3=rho,
-                cd_point=cd, release_z_m=z_rel, vz_offset_ms=vz_off)
+                save_dt_s=save_dt, precision=dtype, mass_kg=mass, area_m2=area,
+                rho_kg_m3=rho_rel, air=air_kind, cd_point=cd, release_z_m=z_rel,
+                vz_offset_ms=vz_off, drag_law=_get(cfg, "drag_law.kind", "paper"),
+                drag_cd_scale=scale, drag_beta=float(drag.beta) if drag is not None else 0.0)
     return Simulation(model=models.get_model(model_name), params=params, wind=wind,
                       release_times=arr(release_times),
                       release=Release(z=arr(z_rel), vz_offset=arr(vz_off),
                                       alpha0=arr(math.radians(alpha0))),
                       dt=arr(dt), n_inner=n_inner, n_save=n_save, interp=interp, dtype=dtype,
                       meta=meta)
+
+
+def air_mod_density(air, z):
+    """rho of any air at NumPy heights z (outside jit, for checks and metadata)."""
+    return np.asarray(air.density(jnp.asarray(z)) + 0.0 * jnp.asarray(z))
+
+
+def air_mod_viscosity(air, z):
+    """mu of any air at NumPy heights z (outside jit)."""
+    return np.asarray(air.viscosity(jnp.asarray(z)) + 0.0 * jnp.asarray(z))
+
+
+def _read_sounding(ck: _Checker, key: str, path):
+    """The measured file of `air.file` / `wind.file`, through the readers, or None (error
+    recorded, naming the setting)."""
+    from . import io
+
+    if path in (None, "", "???"):
+        ck.errors.append(f"{key} = {path!r}: give the measured sonde file (ASPEN QC or AVAPS D)")
+        return None
+    try:
+        return _read_one(path)
+    except (io.SondeFileError, ValueError, IndexError) as err:
+        ck.errors.append(f"{key} = {path}: {getattr(err, 'reason', err)}")
+        return None
+
+
+def _read_one(path):
+    from . import io
+
+    res = io.read_batch(str(path), mixed="keep")
+    if res.errors:
+        raise res.errors[0]
+    if not res.sondes:
+        raise ValueError("no sonde file found there")
+    return res.sondes[0]
+
+
+def _build_air(ck: _Checker, cfg: dict, kind: str, dtype):
+    """`air.kind`: 'constant' (air.rho, air.mu), 'isa', or 'sounding' (air.file, air.humidity,
+    air.dz)."""
+    f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    if kind == "constant":
+        rho = ck.number("air.rho", C.RHO_TUNNEL)
+        mu = ck.number("air.mu", float(atm.sutherland_mu(288.15)))
+        return air_mod.ConstantAir(rho=f(rho), mu=f(mu))
+    if kind == "isa":
+        return air_mod.StandardAir()
+    if kind == "sounding":
+        from .sounding import FallSettings, profile_air
+
+        hum = ck.choice("air.humidity", ("dry", "moist"), "dry")
+        dz = ck.number("air.dz", 10.0)
+        ds = _read_sounding(ck, "air.file", _get(cfg, "air.file"))
+        if ds is None or hum not in ("dry", "moist") or not dz > 0:
+            return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
+        try:
+            return profile_air(ds, FallSettings(dz=dz, humidity=hum), dtype=dtype)
+        except ValueError as err:
+            ck.errors.append(f"air.file = {_get(cfg, 'air.file')}: {err}")
+    return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
+
+
+def build_drag_law(ck: _Checker, cfg: dict, dtype):
+    """`drag_law.kind`: 'paper' / 'aspen' (constant CD: drag_law.cd_scale, drag_law.beta = 0
+    by default), or 'fitted' (drag_law.file, a `drag_law.yaml`; drag_law.sonde_type picks the
+    law of one type). None when the group is absent (the paper's law)."""
+    kind = _get(cfg, "drag_law.kind")
+    if kind is None:
+        return None
+    kind = ck.choice("drag_law.kind", DRAG_LAWS)
+    re_ref = ck.number("drag_law.re_ref", fall.RE_REF)
+    if kind in ("paper", "aspen"):
+        scale = ck.number("drag_law.cd_scale", 1.0)
+        beta = ck.number("drag_law.beta", 0.0, positive=False)
+        return fall.DragLaw.make(scale, beta, re_ref, dtype=dtype)
+    if kind == "fitted":
+        path = _get(cfg, "drag_law.file")
+        if path in (None, "", "???"):
+            ck.errors.append("drag_law.file = None: drag_law=fitted needs the drag_law.yaml "
+                             "that dropjax-loop or dropjax-calibrate target=drag_law wrote")
+            return None
+        try:
+            return fall.DragLawFile.read(path).law(_get(cfg, "drag_law.sonde_type"), dtype=dtype)
+        except fall.DragLawError as err:
+            ck.errors.append(str(err))
+    return None
 
 
 def _build_wind(ck: _Checker, cfg: dict, kind: str, gridded, arr):
@@ -227,6 +331,15 @@ def _build_wind(ck: _Checker, cfg: dict, kind: str, gridded, arr):
     if kind == "shear":
         return wind_mod.LinearShearWind(u0=arr(ck.number("wind.u0", 10.0, positive=False)),
                                         shear=arr(ck.number("wind.shear", 0.05, positive=False))), inf
+    if kind == "sounding":
+        from .sounding import FallSettings, profile_wind
+
+        ds = _read_sounding(ck, "wind.file", _get(cfg, "wind.file"))
+        w = ck.choice("wind.w", ("none", "aspen"), "none")
+        if ds is None or w not in ("none", "aspen"):
+            return None, inf
+        wz = _get(cfg, "wind.dz", 10.0)
+        return profile_wind(ds, FallSettings(dz=float(wz)), w=w, dtype=arr(0.0).dtype), inf
     if kind == "gridded":
         if gridded is None:
             ck.errors.append("wind.kind = 'gridded': no wind field was given")

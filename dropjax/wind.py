@@ -10,6 +10,8 @@ along the mean wind), v (north) and w (up), m/s.
 - `LinearShearWind`: u = u0 + shear * z.
 - `StepWind`: u jumps from `u_before` to `u_after` at time `t_step` (the response test).
 - `LogLawWind`: u = u*/kappa ln(z / z0), neutral log law (0 below z0).
+- `ProfileWind`: u, v, w against height only, on a regular grid, linear in height (a
+  measured sounding: `dropjax.sounding.profile_wind`); held at the end values outside it.
 - `GriddedWind`: a field on a regular (time, height) grid, nt x nz x 3,
   bilinear in (t, z) (stored height-major for a fast lookup). Outside the grid it is
   held at the nearest edge (so below the lowest level, e.g. under 5 m, the sonde sees the
@@ -77,6 +79,24 @@ class LogLawWind:
         zz = jnp.maximum(z, self.z0)
         u = self.ustar / KARMAN * jnp.log(zz / self.z0)
         return jnp.stack([u, 0.0 * u, 0.0 * u])
+
+
+@_pytree
+class ProfileWind:
+    """Wind against height on a regular grid: `z0`, `dz` (m), `uvw` (nz, 3) m/s; linear in
+    height, held at the end values outside the grid, the same at every time."""
+
+    z0: jax.Array
+    dz: jax.Array
+    uvw: jax.Array
+
+    def __call__(self, t, z):
+        n = self.uvw.shape[0]
+        f = jnp.clip((z - self.z0) / self.dz, 0.0, n - 1.0)
+        i = jnp.clip(f.astype(jnp.int32), 0, n - 2)
+        a = f - i
+        lo = self.uvw[i]
+        return lo + a * (self.uvw[i + 1] - lo)
 
 
 @jax.tree_util.register_pytree_node_class

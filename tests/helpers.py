@@ -1,13 +1,14 @@
 """Shared builders for the tests (not a test module)."""
 import jax.numpy as jnp
 
-from dropjax import aero, constants as C, integrate, models
+from dropjax import aero, air, constants as C, integrate, models
 
 
 def params(dtype=jnp.float64, cd=C.CD_POINT, inertia_case="I1", table=None):
     f = lambda x: jnp.asarray(x, dtype)  # noqa: E731
     return models.SondeParams(
-        mass=f(C.MASS), area=f(C.AREA), rho=f(C.RHO_TUNNEL), g=f(C.G), cd=f(cd),
+        mass=f(C.MASS), area=f(C.AREA), g=f(C.G),
+        air=air.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5)), cd=f(cd),
         inertia=f(C.inertia(inertia_case)), half_length=f(C.HALF_LENGTH),
         aero=table if table is not None else aero.load_table(dtype=dtype))
 

@@ -27,12 +27,35 @@ def _probe(nt=65536, dt=0.1):
                             z0=jnp.asarray(5.0), dz=jnp.asarray(595.0))
 
 
-def test_every_group_option_composes_and_builds():
-    groups = ["model", "inertia", "aero", "ensemble", "wind", "field", "retrieval", "vertical"]
+@pytest.fixture(scope="module")
+def measured_file(tmp_path_factory):
+    """A synthetic sonde in the ASPEN QC layout (the options that read a measured file)."""
+    from dropjax import io
+    from dropjax.io.synthetic import synthetic_sonde
+
+    path = tmp_path_factory.mktemp("sounding") / "DSYNTHQC.nc"
+    return io.write_aspen_qc_like(synthetic_sonde(z0=3000.0), path)
+
+
+def _file_overrides(group, opt, measured_file, drag_law_file):
+    """Options whose config needs a file (`???`) get one."""
+    text = (CONFIGS / group / f"{opt}.yaml").read_text()
+    if "file: ???" not in text:
+        return []
+    return [f"{group}.file={drag_law_file if group == 'drag_law' else measured_file}"]
+
+
+def test_every_group_option_composes_and_builds(measured_file, tmp_path):
+    from dropjax.fall import DragLawFile
+
+    law = DragLawFile(laws={"default": {"cd_scale": 0.9, "beta": 0.2}}).write(
+        tmp_path / "drag_law.yaml")
+    groups = ["model", "inertia", "aero", "ensemble", "wind", "field", "retrieval", "vertical",
+              "sonde", "air", "drag_law"]
     assert all(_options(g) for g in groups)
     for g in groups:
         for opt in _options(g):
-            cfg = _cfg(f"{g}={opt}")
+            cfg = _cfg(f"{g}={opt}", *_file_overrides(g, opt, measured_file, law))
             sim = build_simulation(cfg, gridded_wind=_probe())
             assert sim.release_times.ndim == 1 and sim.n_inner == 10
             if cfg.wind.kind == "gridded":

@@ -109,9 +109,16 @@ def _integrate(sim, timing, tag=""):
     return traj
 
 
-def _phys(sim):
+def _phys(sim, traj=None):
+    """The retrievals' fall-law inputs; with a height-varying air the density at each sample
+    (the retrieval knows the sounding, as ASPEN does)."""
     m = sim.meta
-    return dict(mass=m["mass_kg"], rho=m["rho_kg_m3"], area=m["area_m2"],
+    rho = m["rho_kg_m3"]
+    if m.get("air", "constant") != "constant" and traj is not None:
+        import numpy as np
+
+        rho = np.asarray(sim.params.air.density(traj.y[..., 2]))
+    return dict(mass=m["mass_kg"], rho=rho, area=m["area_m2"],
                 g=float(sim.params.g), cd_const=m["cd_point"])
 
 
@@ -199,7 +206,7 @@ def _experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
     from dropjax.models import get_model
 
     bins = comp.Bins.regular(int(cfg.composite.n_bins), float(cfg.composite.width))
-    phys = _phys(sim)
+    phys = _phys(sim, traj)
     hder = DERIVATIVES[cfg.retrieval.derivatives]
     with timing("retrieve_s"):
         r = pipeline.retrieve_all(traj, phys, hder, float(cfg.retrieval.filter_scale_m))
@@ -212,7 +219,7 @@ def _experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
         other = "point" if sim.model.name == "alternative" else "alternative"
         sim2 = dataclasses.replace(sim, model=get_model(other))
         traj2 = _integrate(sim2, timing, tag="_other_model")
-        r2 = pipeline.retrieve_all(traj2, phys, hder)
+        r2 = pipeline.retrieve_all(traj2, _phys(sim2, traj2), hder)
         d = u_on_bins - pipeline.profiles_on_bins(r2, bins, "vx")
         per_drop = np.nanmax(np.abs(d), axis=1)
         out["max_model_difference_ms"] = float(np.nanmax(per_drop))
