@@ -77,16 +77,51 @@ def trajectory_dataset(traj, state_names, release_times, meta: dict) -> xr.Datas
     return ds
 
 
-def write_atomic(ds: xr.Dataset, path: str | Path) -> Path:
-    """Write `ds` to netCDF at `path` via a temporary file in the same folder."""
+def atomic_write(path: str | Path, write) -> Path:
+    """Call `write(tmp_path)` on a temporary file beside `path`, then rename it onto `path`
+    (atomic on POSIX): a reader never sees a half-written file, a failure leaves none."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp)
+        write(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_atomic(ds: xr.Dataset, path: str | Path) -> Path:
+    """Write `ds` to netCDF at `path` via a temporary file in the same folder."""
+    return atomic_write(path, ds.to_netcdf)
+
+
+def json_ready(obj):
+    """A JSON-serialisable copy: NumPy scalars and arrays to Python, non-finite floats to
+    None (JSON has no NaN or inf), tuples to lists, paths to strings."""
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_ready(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        x = float(obj)
+        return x if np.isfinite(x) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json_atomic(obj, path: str | Path) -> Path:
+    """`json_ready(obj)` written as indented JSON, atomically."""
+    import json
+
+    text = json.dumps(json_ready(obj), indent=2)
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))

@@ -75,7 +75,10 @@ def _get(d: dict, dotted: str, default=None):
     return cur
 
 
-class _Checker:
+class Checker:
+    """Collects every bad setting (named with its value) before any work; `fail_if_any`
+    raises one `ConfigError` listing them all. The validation idiom of every app."""
+
     def __init__(self, cfg: dict):
         self.cfg = cfg
         self.errors: list[str] = []
@@ -110,7 +113,7 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     `gridded_wind` supplies the field when `wind.kind` is 'gridded'.
     """
     cfg = _plain(cfg)
-    ck = _Checker(cfg)
+    ck = Checker(cfg)
     model_name = ck.choice("model.name", models.MODELS)
     dtype = ck.choice("integrator.precision", PRECISIONS, "float64")
     mass = ck.number("sonde.mass", C.MASS)
@@ -243,7 +246,7 @@ def air_mod_viscosity(air, z):
     return np.asarray(air.viscosity(jnp.asarray(z)) + 0.0 * jnp.asarray(z))
 
 
-def _read_sounding(ck: _Checker, key: str, path):
+def _read_sounding(ck: Checker, key: str, path):
     """The measured file of `air.file` / `wind.file`, through the readers, or None (error
     recorded, naming the setting)."""
     from . import io
@@ -269,7 +272,7 @@ def _read_one(path):
     return res.sondes[0]
 
 
-def _build_air(ck: _Checker, cfg: dict, kind: str, dtype):
+def _build_air(ck: Checker, cfg: dict, kind: str, dtype):
     """`air.kind`: 'constant' (air.rho, air.mu), 'isa', or 'sounding' (air.file, air.humidity,
     air.dz)."""
     f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
@@ -294,7 +297,7 @@ def _build_air(ck: _Checker, cfg: dict, kind: str, dtype):
     return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
 
 
-def build_drag_law(ck: _Checker, cfg: dict, dtype):
+def build_drag_law(ck: Checker, cfg: dict, dtype):
     """`drag_law.kind`: 'paper' / 'aspen' (constant CD: drag_law.cd_scale, drag_law.beta = 0
     by default), or 'fitted' (drag_law.file, a `drag_law.yaml`; drag_law.sonde_type picks the
     law of one type). None when the group is absent (the paper's law)."""
@@ -320,7 +323,7 @@ def build_drag_law(ck: _Checker, cfg: dict, dtype):
     return None
 
 
-def _build_wind(ck: _Checker, cfg: dict, kind: str, gridded, arr):
+def _build_wind(ck: Checker, cfg: dict, kind: str, gridded, arr):
     inf = (-math.inf, math.inf)
     if kind == "loglaw":
         return wind_mod.LogLawWind(ustar=arr(ck.number("wind.ustar", 1.7)),

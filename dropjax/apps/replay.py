@@ -1,0 +1,199 @@
+"""`dropjax-replay`: measured sondes flown through their own measured air and wind.
+
+    dropjax-replay data='../shared/data/real/pydropsonde_example/HALO/2020*/Level_1/*QC.nc' \
+        drag_law=fitted drag_law.file=outputs/calibrate/.../drag_law.yaml
+
+All sondes of the batch fly in ONE jitted, vmapped call (`dropjax.replay`). Writes
+`replay.nc`, the figures and, last, `replay.json` into the Hydra run directory. Files that
+cannot be flown are listed with their reasons; the batch goes on. A bad setting stops with one
+message naming it (exit 2) before anything is read or written.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger("dropjax.replay")
+
+
+def _source(x):
+    if OmegaConf.is_list(x) or isinstance(x, (list, tuple)):
+        return [str(v) for v in x]
+    return str(x)
+
+
+def settings(cfg) -> dict:
+    """Every setting checked (named with its value on failure) before any work."""
+    from dropjax import fall
+    from dropjax.simconfig import Checker, ConfigError
+    from dropjax.sounding import FallSettings
+
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    ck = Checker(plain)
+    if OmegaConf.is_missing(cfg, "data"):
+        ck.errors.append("data = ???: give the sondes: data='<file | folder | glob>' or a list")
+    ck.choice("kind", ("qc", "avaps_d", "both"))
+    model = ck.choice("model", ("point", "alternative"))
+    ck.choice("baseline", ("aspen", None))
+    hum = ck.choice("fall.humidity", ("dry", "moist"))
+    ck.choice("wind.w", ("none", "aspen"))
+    prec = ck.choice("integrator.precision", ("float64", "float32"))
+    fs = FallSettings(skip_start_s=ck.number("fall.skip_start_s", allow_zero=True),
+                      min_fall_speed=ck.number("fall.min_fall_speed", allow_zero=True),
+                      min_samples=int(ck.number("fall.min_samples") or 0), humidity=hum,
+                      dz=ck.number("fall.dz"))
+    dt, save_dt = ck.number("integrator.dt"), ck.number("integrator.save_dt")
+    margin = ck.number("integrator.time_margin")
+    if margin == margin and margin < 1.0:
+        ck.errors.append(f"integrator.time_margin = {margin}: must be >= 1 (the replay must "
+                         "outlast the longest measured fall)")
+    if dt == dt and save_dt == save_dt and dt > 0 and abs(save_dt / dt - round(save_dt / dt)) > 1e-9:
+        ck.errors.append(f"integrator.save_dt = {save_dt} is not a whole multiple of "
+                         f"integrator.dt = {dt}")
+    if dt == dt and dt > 0.2:
+        ck.errors.append(f"integrator.dt = {dt}: too large for a stable RK4 step of a sonde's "
+                         "drag relaxation (~1 s near the surface); use <= 0.2 s")
+    law = None
+    kind = ck.choice("drag_law.kind", ("paper", "aspen", "fitted"))
+    if kind == "fitted":
+        path = OmegaConf.select(cfg, "drag_law.file", throw_on_missing=False)
+        if path in (None, "???") or OmegaConf.is_missing(cfg.drag_law, "file"):
+            ck.errors.append("drag_law.file = ???: drag_law=fitted needs a drag_law.yaml "
+                             "(dropjax-calibrate target=drag_law, or written by hand)")
+        else:
+            try:
+                law = fall.DragLawFile.read(path)
+                st = OmegaConf.select(cfg, "drag_law.sonde_type")
+                if st is not None:
+                    law = law.law(str(st))
+            except fall.DragLawError as err:
+                ck.errors.append(str(err))
+    elif kind in ("paper", "aspen"):
+        law = fall.DragLaw.make(ck.number("drag_law.cd_scale", 1.0),
+                                ck.number("drag_law.beta", 0.0, positive=False),
+                                ck.number("drag_law.re_ref", fall.RE_REF))
+    ck.fail_if_any()
+    if prec == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    del ConfigError
+    return {"fall": fs, "law": law, "model": model, "dt": dt, "save_dt": save_dt,
+            "margin": margin, "dtype": prec}
+
+
+def _law_name(cfg) -> str:
+    k = cfg.drag_law.kind
+    return f"fitted ({cfg.drag_law.file})" if k == "fitted" else str(k)
+
+
+def run(cfg: DictConfig, out_dir: Path) -> dict:
+    """Validate, read, fly, compare, write. Raises ConfigError for bad settings or a batch
+    with no flyable sonde."""
+    import jax
+
+    from dropjax import fall, io
+    from dropjax.output import write_atomic, write_json_atomic
+    from dropjax.replay import build_batch, compare, fly
+    from dropjax.replay import output as rout
+    from dropjax.simconfig import ConfigError
+    from dropjax.sounding import SoundingError
+
+    st = settings(cfg)
+    _check_writable(out_dir)
+    timing = {}
+    t0 = time.perf_counter()
+    batch_read = io.read_batch(_source(cfg.data), kind=str(cfg.kind), mixed="keep")
+    rejected = [(e.path, e.reason, e.code) for e in batch_read.errors]
+    try:
+        batch = build_batch(batch_read.sondes, model=st["model"], settings=st["fall"],
+                            wind_w=str(cfg.wind.w), dt=st["dt"], save_dt=st["save_dt"],
+                            time_margin=st["margin"], dtype=st["dtype"])
+    except SoundingError as err:
+        detail = "".join(f"\n  {p}: {r}" for p, r, _ in rejected)
+        raise ConfigError(f"data = {cfg.data}: {err.reason}{detail}") from None
+    rejected += batch.rejected
+    timing["read_s"] = round(time.perf_counter() - t0, 3)
+    log.info("%d sondes to replay (%d files rejected), %d saved samples each, model=%s, "
+             "drag law %s", batch.n, len(rejected), batch.n_save, st["model"], _law_name(cfg))
+    t1 = time.perf_counter()
+    traj = jax.block_until_ready(fly(batch, st["law"]))
+    timing["compile_and_replay_s"] = round(time.perf_counter() - t1, 3)
+    t1 = time.perf_counter()
+    traj = jax.block_until_ready(fly(batch, st["law"]))
+    timing["replay_s"] = round(time.perf_counter() - t1, 3)
+    result = compare(batch, traj)
+    meta = {"drag_law": _law_name(cfg), "model": st["model"], "density": st["fall"].humidity,
+            "n_sondes": batch.n}
+    if isinstance(st["law"], fall.DragLawFile):
+        meta["drag_law_laws"] = str(st["law"].laws)
+    base = None
+    if cfg.baseline == "aspen" and cfg.drag_law.kind != "aspen":
+        b = compare(batch, fly(batch, fall.DragLaw.paper()))
+        base = {"drag_law": "aspen", "summary": b["summary"], "bands": b["bands"],
+                "series": b["series"]}
+    s = result["summary"]
+    log.info("vz RMS %.3f m/s, mean residual %+.3f m/s, median |fall-time error| %.2f %%",
+             s["vz_rms_ms"], s["vz_mean_residual_ms"], s["fall_time_abs_err_pct_median"])
+    if base:
+        b = base["summary"]
+        log.info("  (ASPEN's law: vz RMS %.3f m/s, mean %+.3f, fall time %.2f %%)",
+                 b["vz_rms_ms"], b["vz_mean_residual_ms"], b["fall_time_abs_err_pct_median"])
+    write_atomic(rout.replay_dataset(batch, result, meta), out_dir / cfg.output.netcdf)
+    figs = []
+    if cfg.figures:
+        try:
+            figs = rout.figures(result, out_dir, _law_name(cfg), base)
+        except Exception as err:  # a figure must not cost the report
+            log.warning("figures failed: %s", err)
+    timing["total_s"] = round(time.perf_counter() - t0, 3)
+    if base:
+        base = {k: v for k, v in base.items() if k != "series"}
+    rep = rout.report(result, batch, meta, rejected, timing, base)
+    rep["figures"] = figs
+    rep["config"] = OmegaConf.to_container(cfg, resolve=True)
+    write_json_atomic(rep, out_dir / cfg.output.json)
+    log.info("wrote %s", out_dir / cfg.output.json)
+    return rep
+
+
+def _check_writable(out_dir: Path) -> None:
+    from dropjax.simconfig import ConfigError
+
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".write_probe"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
+
+
+@hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="replay")
+def _main(cfg: DictConfig) -> float:
+    from hydra.core.hydra_config import HydraConfig
+
+    from dropjax.simconfig import ConfigError
+
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        rep = run(cfg, out_dir)
+    except ConfigError as err:
+        log.error("%s", err)
+        print(f"dropjax-replay: {err}", file=sys.stderr)
+        sys.exit(2)
+    return float(rep["summary"]["vz_rms_ms"])
+
+
+def main() -> None:
+    """Console-script entry point."""
+    _main()
+
+
+if __name__ == "__main__":
+    main()
