@@ -3,11 +3,11 @@
 #   dropjax-replay data='<file|folder|glob>' drag_law=aspen|fitted drag_law.file=PATH model=point
 defaults:
   - drag_law: aspen    # aspen (each file's m, A, CD; no Re effect) | paper | fitted
+  - model: point       # point | alternative (the groups of dropjax-simulate)
   - _self_
 
 data: ???              # a file, a folder, a glob, or a list of them
 kind: qc               # what a folder gives: qc | avaps_d | both
-model: point           # point | alternative
 baseline: aspen        # also replay with ASPEN's law and report both (null: do not)
 
 fall:                  # which samples are a free fall, and the sounding's grid
@@ -17,8 +17,7 @@ fall:                  # which samples are a free fall, and the sounding's grid
   humidity: dry        # density from p, T (dry, ASPEN's; 287.0 J/kg/K) | moist (p, T, RH)
   dz: 10.0             # m, height grid of the measured air and wind
 
-wind:
-  w: none              # none | aspen (the file's w_wind as the vertical wind)
+wind_w: none           # vertical wind: none | aspen (the file's w_wind)
 
 integrator:
   dt: 0.05             # s

@@ -38,10 +38,10 @@ def settings(cfg) -> dict:
     if OmegaConf.is_missing(cfg, "data"):
         ck.errors.append("data = ???: give the sondes: data='<file | folder | glob>' or a list")
     ck.choice("kind", ("qc", "avaps_d", "both"))
-    model = ck.choice("model", ("point", "alternative"))
+    model = ck.choice("model.name", ("point", "alternative"))
     ck.choice("baseline", ("aspen", None))
     hum = ck.choice("fall.humidity", ("dry", "moist"))
-    ck.choice("wind.w", ("none", "aspen"))
+    ck.choice("wind_w", ("none", "aspen"))
     prec = ck.choice("integrator.precision", ("float64", "float32"))
     fs = FallSettings(skip_start_s=ck.number("fall.skip_start_s", allow_zero=True),
                       min_fall_speed=ck.number("fall.min_fall_speed", allow_zero=True),
@@ -112,7 +112,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     rejected = [(e.path, e.reason, e.code) for e in batch_read.errors]
     try:
         batch = build_batch(batch_read.sondes, model=st["model"], settings=st["fall"],
-                            wind_w=str(cfg.wind.w), dt=st["dt"], save_dt=st["save_dt"],
+                            wind_w=str(cfg.wind_w), dt=st["dt"], save_dt=st["save_dt"],
                             time_margin=st["margin"], dtype=st["dtype"])
     except SoundingError as err:
         detail = "".join(f"\n  {p}: {r}" for p, r, _ in rejected)
