@@ -157,8 +157,8 @@ def _target(cfg: dict):
                 raise ConfigError(f"target.{k} = {v!r}: must be a positive number")
             kw[k] = float(v)
         return cal.TableCD(**kw)
-    raise ConfigError(f"target.kind = {kind!r}: unknown; choose scalar, table, mass_ratio or "
-                      "sensitivity")
+    raise ConfigError(f"target.kind = {kind!r}: unknown; choose scalar, table, mass_ratio, "
+                      "drag_law or sensitivity")
 
 
 def _settings(cfg: dict):
@@ -392,6 +392,8 @@ def run(cfg, out_dir: Path) -> dict:
     kind = c["target"].get("kind")
     if kind == "mass_ratio":
         return run_mass_ratio(c, out_dir)
+    if kind == "drag_law":
+        return run_drag_law(c, out_dir)
     if kind == "sensitivity":
         return run_sensitivity(c, out_dir)
     return run_fit(c, out_dir)
@@ -587,6 +589,90 @@ def run_mass_ratio(c: dict, out_dir: Path) -> dict:
                     "fall-speed residual / 2 (m2 s-2)")
     path = _write_json(out_dir / c["output"].get("json", "calibration.json"), _finite(out))
     log.info("wrote %s", path)
+    return out
+
+
+def run_drag_law(c: dict, out_dir: Path) -> dict:
+    """Target (e): the drag law of measured sondes through the replay (`dropjax.replay`),
+    per sonde type; drag_law.yaml, the closed-form check, held-out scores."""
+    from dropjax import io, replay
+    from dropjax.calibrate import CalibrationError
+    from dropjax.simconfig import Checker, ConfigError
+    from dropjax.sounding import FallSettings
+
+    ck = Checker(c)
+    path = c["data"].get("path")
+    if c["data"].get("kind") != "files" or path in (None, "", "???"):
+        ck.errors.append(f"data.path = {path!r}: target=drag_law needs measured files "
+                         "(data=files data.path='<file | folder | glob>' or a list)")
+    model = ck.choice("target.model", ("point", "alternative"))
+    re_ref = ck.number("target.re_ref")
+    n_beta = ck.number("target.min_sondes_beta")
+    hum = ck.choice("target.fall.humidity", ("dry", "moist"))
+    fs = FallSettings(skip_start_s=ck.number("target.fall.skip_start_s", allow_zero=True),
+                      min_fall_speed=ck.number("target.fall.min_fall_speed", allow_zero=True),
+                      min_samples=int(ck.number("target.fall.min_samples") or 1),
+                      humidity=hum, dz=ck.number("target.fall.dz"))
+    ck.fail_if_any()
+    del ConfigError
+    batch = io.read_batch(path, mixed="keep")
+    rejected = [dict(file=e.path, reason=e.reason, code=e.code) for e in batch.errors]
+    log.info("%d sondes read (%d rejected); fitting the drag law per sonde type through the "
+             "replay", len(batch.sondes), len(rejected))
+    fits, rej = replay.fit_types(
+        batch.sondes, settings=fs, model=model, re_ref=re_ref, min_sondes_beta=int(n_beta),
+        progress=lambda typ, it, loss, s, b: log.info("  %s: iteration %d, loss %.4f m2/s2, "
+                                                       "cd_scale %.4f, beta %.4f", typ, it,
+                                                       loss, s, b))
+    rejected += [dict(file=f, reason=r, code=k) for f, r, k in rej]
+    if not fits:
+        raise CalibrationError("target=drag_law: no sonde type with a usable fall: "
+                               + "; ".join(f"{x['file']}: {x['reason']}" for x in rejected))
+    lf = replay.law_file(fits, source=f"dropjax-calibrate target=drag_law data.path={path}",
+                         density=fs.humidity)
+    law_path = lf.write(out_dir / c["output"].get("drag_law", "drag_law.yaml"))
+    types = {}
+    for typ, (f, b) in fits.items():
+        cf = replay.closed_form_fit(b, re_ref=re_ref, reynolds=f.reynolds)
+        before, after = (replay.compare(b, replay.fly(b, law))["summary"]
+                         for law in (None, f.law()))
+        types[typ] = dict(n_sondes=b.n, replay_fit=f.as_dict(), closed_form_fit=cf,
+                          agreement=replay.agreement(f.as_dict(), cf),
+                          fit_sondes_aspen=before, fit_sondes_fitted=after)
+        log.info("%s (%d sondes): cd_scale %.4f +- %.4f, beta %.3f +- %.3f (closed form %.4f, "
+                 "%.3f); fit sondes vz RMS %.3f -> %.3f m/s", typ, b.n, f.cd_scale, f.se[0],
+                 f.beta, f.se[1], cf["cd_scale"], cf["beta"], before["vz_rms_ms"],
+                 after["vz_rms_ms"])
+    heldout = None
+    hold = c["target"].get("holdout")
+    if hold:
+        hb = io.read_batch(hold, mixed="keep")
+        b = replay.build_batch(hb.sondes, model=model, settings=fs)
+        res = {name: replay.compare(b, replay.fly(b, law)) for name, law in
+               (("aspen", None), ("fitted", lf))}
+        heldout = {name: {"summary": r["summary"], "bands": r["bands"]}
+                   for name, r in res.items()}
+        heldout["files"] = [f.source for f in b.falls]
+        heldout["rejected"] = [dict(file=e.path, reason=e.reason) for e in hb.errors] + \
+            [dict(file=s, reason=r) for s, r, _ in b.rejected]
+        log.info("held out (%d sondes, never fitted): vz RMS %.3f -> %.3f m/s, median "
+                 "|fall-time error| %.2f -> %.2f %%", b.n, res["aspen"]["summary"]["vz_rms_ms"],
+                 res["fitted"]["summary"]["vz_rms_ms"],
+                 res["aspen"]["summary"]["fall_time_abs_err_pct_median"],
+                 res["fitted"]["summary"]["fall_time_abs_err_pct_median"])
+    status = "converged" if all(f.status == "converged" for f, _ in fits.values()) else \
+        "; ".join(f"{t}: {f.status}" for t, (f, _) in fits.items())
+    out = dict(target="drag_law", status=status, drag_law_file=str(law_path),
+               fitted={t: {"cd_scale": v["replay_fit"]["cd_scale"], "beta": v["replay_fit"]["beta"]}
+                       for t, v in types.items()},
+               final_loss=float(np.mean([f.loss for f, _ in fits.values()])),
+               iterations=int(sum(f.iterations for f, _ in fits.values())),
+               types=types, heldout=heldout, rejected=rejected,
+               note="CD_eff = CD_file x cd_scale x (Re / re_ref)^beta; the replay fit minimises "
+                    "the mean over sondes of each sonde's mean squared vz residual at the same "
+                    "height; covariances clustered by sonde")
+    path_json = _write_json(out_dir / c["output"].get("json", "calibration.json"), _finite(out))
+    log.info("wrote %s and %s", law_path, path_json)
     return out
 
 

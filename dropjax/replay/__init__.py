@@ -6,11 +6,14 @@ in one jitted, vmapped call, compared with what it did, and the drag law fitted 
 - `compare`, `band_table` (`compare.py`): simulated vs measured, per sonde, by height band and
   over the batch;
 - `fit_drag_law`, `replay_loss` (`fit.py`): the drag law's scale and Reynolds exponent fitted
-  with `jax.grad` through the replay, with a sonde-clustered covariance.
+  with `jax.grad` through the replay, with a sonde-clustered covariance;
+- `fit_types`, `closed_form_fit`, `law_file` (`drag_law.py`): per sonde type, checked against
+  the loop's closed-form (steady-fall) fit, written as `drag_law.yaml`.
 """
 from .batch import ReplayBatch, build_batch, fly, laws_for, stack
 from .compare import band_table, compare
+from .drag_law import agreement, closed_form_fit, fit_types, law_file
 from .fit import DragLawFit, fit_drag_law, measured_profiles, replay_loss, replay_residuals
 
 __all__ = ["ReplayBatch", "build_batch", "fly", "laws_for", "stack", "compare", "band_table",
-           "DragLawFit", "fit_drag_law", "measured_profiles", "replay_loss", "replay_residuals"]
+           "fit_types", "law_file", "closed_form_fit", "agreement", "DragLawFit", "fit_drag_law", "measured_profiles", "replay_loss", "replay_residuals"]
