@@ -182,3 +182,46 @@ def test_fall_settings_refuse_a_sonde_without_enough_fall():
     ds = _falls(1, z0=300.0)[0]
     b = build_batch([ds, _falls(1, z0=3000.0)[0]], settings=FallSettings(min_samples=100))
     assert b.n == 1 and b.rejected[0][2] == "too_few_samples"
+
+
+def test_calibrate_target_drag_law_fits_writes_a_loadable_law_and_scores_held_out(tmp_path):
+    """dropjax-calibrate target=drag_law on synthetic files with a 12 % heavier sonde than
+    its file says: the law found (1/1.12), written as drag_law.yaml, loaded by the replay and
+    the simulator, agrees with the closed-form fit; held-out sondes are scored, not fitted."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from dropjax.simconfig import build_simulation
+
+    fit_dir, hold_dir = tmp_path / "fit", tmp_path / "hold"
+    for d, seed, n in ((fit_dir, 30, 6), (hold_dir, 60, 2)):
+        d.mkdir()
+        for i, ds in enumerate(_falls(n, "drag_scale", {"c": 1.12}, z0=2500.0, seed=seed)):
+            io.write_aspen_qc_like(ds, d / f"D20240813_0{i}0000QC.nc")
+    out = tmp_path / "run"
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-m", "dropjax.apps.calibrate", "target=drag_law",
+                        "data=files", f"data.path={fit_dir}", f"target.holdout={hold_dir}",
+                        f"hydra.run.dir={out}"], cwd=tmp_path, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(root)), timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = json.loads((out / "calibration.json").read_text())
+    t = rep["types"]["RD41"]
+    assert t["n_sondes"] == 6 and rep["status"] == "converged"
+    f, cf = t["replay_fit"], t["closed_form_fit"]
+    assert abs(f["cd_scale"] - 1 / 1.12) < 3 * f["se_cd_scale"] + 2e-3
+    assert t["agreement"]["agree_within_2se"]
+    assert t["fit_sondes_fitted"]["vz_rms_ms"] < t["fit_sondes_aspen"]["vz_rms_ms"]
+    h = rep["heldout"]
+    assert len(h["files"]) == 2
+    assert h["fitted"]["summary"]["vz_rms_ms"] < h["aspen"]["summary"]["vz_rms_ms"]
+    law = fall.DragLawFile.read(out / "drag_law.yaml")
+    assert law.law("RD41").cd_scale == pytest.approx(f["cd_scale"])
+    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
+        cfg = compose(config_name="simulate", overrides=[
+            "wind=loglaw", "model=point", "sonde=RD41", "air=isa", "drag_law=fitted",
+            f"drag_law.file={out / 'drag_law.yaml'}", "drag_law.sonde_type=RD41"])
+    sim = build_simulation(cfg)
+    assert float(sim.params.drag.cd_scale) == pytest.approx(f["cd_scale"])
