@@ -48,8 +48,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import aero as aero_mod
-from . import integrate, models
+from . import fall, integrate, models
 from . import wind as wind_mod
+from .constants import G, SONDES
 
 __all__ = [
     "CalibrationError", "ObservationError", "Observations", "make_observations",
@@ -918,16 +919,16 @@ def gust_wind(ustar: float = 1.7, z0: float = 0.03, sigma_u: float = 3.0, sigma_
 
 
 # --------------------------------------------------------------------------- (c) m/(CD A)
-def fit_mass_ratio(vz, rho, g: float = 9.8, mask=None, accel=None) -> dict:
+def fit_mass_ratio(vz, rho, g: float = G, mask=None, accel=None) -> dict:
     """Effective K = m / (CD A) (kg m^-2) of a sonde from its fall rate, by least squares.
 
     A point object at terminal speed has |vz| = V_t = sqrt(2 (g + az) K / rho), so with
-    s_i = sqrt(2 (g + az_i) / rho_i) the fall speeds are linear in sqrt(K): the least
-    squares estimate is sqrt(K) = sum s |vz| / sum s^2 (closed form, jax, differentiable
-    in the data; `d/dK` of the misfit is zero there). Vertical air motion is the
-    residual; it is correlated along a profile, so `K_std` inflates the independent-
-    sample error `K_std_iid` by sqrt((1 + r1) / (1 - r1)), r1 the residuals' lag-1
-    autocorrelation (an AR(1) effective sample size).
+    s_i = sqrt(2 (g + az_i) / rho_i) (`fall.terminal_speed_k` at K = 1) the fall speeds are
+    linear in sqrt(K): the least squares estimate is sqrt(K) = sum s |vz| / sum s^2 (closed
+    form, jax, differentiable in the data; `d/dK` of the misfit is zero there). Vertical
+    air motion is the residual; it is correlated along a profile, so `K_std` inflates the
+    independent-sample error `K_std_iid` by sqrt((1 + r1) / (1 - r1)), r1 the residuals'
+    lag-1 autocorrelation (an AR(1) effective sample size).
 
     **Arguments:**
     - `vz`: sonde vertical velocity, m/s, negative down (n,); `rho`: air density kg m^-3 (n,).
@@ -952,7 +953,8 @@ def fit_mass_ratio(vz, rho, g: float = 9.8, mask=None, accel=None) -> dict:
         geff = g + 0.0 * vz
     m = m & (geff > 0)
     speed = jnp.where(m, -vz, 0.0)
-    s = jnp.where(m, jnp.sqrt(2.0 * jnp.where(m, geff, 1.0) / jnp.where(m, rho, 1.0)), 0.0)
+    s = jnp.where(m, fall.terminal_speed_k(1.0, jnp.where(m, rho, 1.0), jnp.where(m, geff, 1.0)),
+                  0.0)
     n = jnp.sum(m)
     sq = jnp.sum(s * speed) / jnp.sum(s * s)
     res = jnp.where(m, speed - s * sq, 0.0)
@@ -968,10 +970,12 @@ def fit_mass_ratio(vz, rho, g: float = 9.8, mask=None, accel=None) -> dict:
                 residual_lag1_corr=r1, rms_residual=jnp.sqrt(var), n=n)
 
 
-def synthetic_fall_profile(mass_kg: float = 0.32, chute_area_m2: float = 0.09,
-                           drag_coef: float = 0.61, true_drag_coef: float | None = None,
+def synthetic_fall_profile(mass_kg: float = SONDES["RD41"]["mass"],
+                           chute_area_m2: float = SONDES["RD41"]["area"],
+                           drag_coef: float = SONDES["RD41"]["cd"],
+                           true_drag_coef: float | None = None,
                            z_top: float = 10000.0, dt: float = 0.25, w_sigma: float = 0.5,
-                           w_scale_s: float = 20.0, rh: float = 0.6, g: float = 9.8,
+                           w_scale_s: float = 20.0, rh: float = 0.6, g: float = G,
                            seed: int = 0):
     """A synthetic measured fall in the readers' layout (an xarray Dataset): a point
     object at terminal speed through the ISA atmosphere (moist density), with
@@ -986,12 +990,12 @@ def synthetic_fall_profile(mass_kg: float = 0.32, chute_area_m2: float = 0.09,
     from . import atmosphere
 
     cd_true = drag_coef if true_drag_coef is None else true_drag_coef
-    k_true = mass_kg / (cd_true * chute_area_m2)
+    k_true = fall.mass_ratio(mass_kg, cd_true, chute_area_m2)
     rng = np.random.default_rng(seed)
     a = math.exp(-dt / w_scale_s)
     zg = np.linspace(0.0, z_top, int(z_top / 5.0) + 2)   # density looked up on a 5 m grid
     pg, tg = atmosphere.standard_atmosphere(zg)
-    vt_g = np.sqrt(2.0 * g * k_true / atmosphere.rho_moist(pg, tg, rh))
+    vt_g = fall.terminal_speed_k(k_true, atmosphere.rho_moist(pg, tg, rh), g)
     z, w, zs, ws = z_top, 0.0, [], []
     while z > 0.0:
         zs.append(z)
@@ -1000,7 +1004,7 @@ def synthetic_fall_profile(mass_kg: float = 0.32, chute_area_m2: float = 0.09,
         w = a * w + math.sqrt(1 - a * a) * w_sigma * rng.standard_normal()
     z, w = np.array(zs), np.array(ws)
     p, T = atmosphere.standard_atmosphere(z)
-    vz = w - np.sqrt(2.0 * g * k_true / atmosphere.rho_moist(p, T, rh))
+    vz = w - fall.terminal_speed_k(k_true, atmosphere.rho_moist(p, T, rh), g)
     t = np.arange(z.size) * dt
     ds = xr.Dataset({"z": ("time", z, {"units": "m"}), "p": ("time", p, {"units": "Pa"}),
                      "T": ("time", T, {"units": "K"}),
@@ -1038,7 +1042,7 @@ def _check_profile_units(ds):
 
 
 def mass_ratio_from_dataset(ds, density: str = "moist", skip_s: float = 10.0,
-                            min_speed: float = 2.0, g: float = 9.8,
+                            min_speed: float = 2.0, g: float = G,
                             use_accel: bool = False) -> dict:
     """Fitted and nominal m/(CD A) of a measured sonde (a per-sonde xarray Dataset in
     the readers' layout: `vz` m/s negative down, `p` Pa, `T` K, `rh` 0-1, attrs
@@ -1091,7 +1095,7 @@ def mass_ratio_from_dataset(ds, density: str = "moist", skip_s: float = 10.0,
     r = fit_mass_ratio(vz[keep], rho[keep], g=g, accel=accel)
     a = ds.attrs
     mass, area, cd = (float(a.get(k, np.nan)) for k in ("mass_kg", "chute_area_m2", "drag_coef"))
-    k_nom = mass / (cd * area) if cd > 0 and area > 0 else float("nan")
+    k_nom = fall.mass_ratio(mass, cd, area) if cd > 0 and area > 0 else float("nan")
     k_fit = float(r["K"])
     return dict(K_fit=k_fit, K_std=float(r["K_std"]), K_std_iid=float(r["K_std_iid"]),
                 residual_lag1_corr=float(r["residual_lag1_corr"]), K_nominal=k_nom,

@@ -11,8 +11,6 @@ coefficient ...", Theor. Appl. Climatol. (the paper), and the project notes
 
 from __future__ import annotations
 
-import math
-
 #: Gravitational acceleration magnitude used by the paper and by ASPEN [m s^-2].
 G = 9.8
 

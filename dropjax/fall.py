@@ -8,13 +8,16 @@ generators) and the simulator (JAX, inside `jit`, `vmap` and `grad`) alike. SI u
   speed depends on.
 - `terminal_speed(mass, rho, area, cd, g, az)`: V = sqrt(2 m (g + z'') / (rho A CD)), the
   still-air terminal speed for z'' = 0 (Hock & Franklin 1999; Li & Miller 2013 Eq. 19 with z'').
+  `terminal_speed_k(k, rho, g, az)`: the same from K, sqrt(2 K (g + z'') / rho) (K = 1 gives
+  the factor by which the fall speed grows with sqrt(K)).
 - `cd_from_fall_speed(v, mass, rho, area, g)`: the CD that gives fall speed v (the inverse).
 - `chute_diameter(area)`, `reynolds_number(rho, speed, length, mu)`: Re = rho V d / mu with the
   equivalent diameter d = sqrt(4 A / pi) of the drag reference area.
 - `DragLaw`: the drag law with the effects the measured falls showed,
   CD_eff = CD x cd_scale x (Re / re_ref)^beta (`cd_scale`, `beta`, `re_ref` array leaves; the
   defaults 1 and 0 are the paper's constant CD exactly). `fall_speed` solves V for it in
-  closed form: V^(2 + beta) = (2 g_eff K / (rho cd_scale)) (rho d / (mu re_ref))^(-beta).
+  closed form: V^(2 + beta) = (2 g_eff K / (rho cd_scale)) (rho d / (mu re_ref))^(-beta);
+  `fall_speed_from_log_k` is the same law in log space, for fits of log-scales (the loop).
 - `DragLawFile`: the drag law as written to / read from `drag_law.yaml` (one law per sonde
   type, with the parameters' covariance), which the simulator, the replay and the calibration
   load (`drag_law=fitted drag_law.file=PATH`).
@@ -37,6 +40,7 @@ __all__ = [
     "RE_REF",
     "mass_ratio",
     "terminal_speed",
+    "terminal_speed_k",
     "cd_from_fall_speed",
     "chute_diameter",
     "reynolds_number",
@@ -45,6 +49,7 @@ __all__ = [
     "DragLawFile",
     "DragLawError",
     "fall_speed",
+    "fall_speed_from_log_k",
     "sutherland_mu",
 ]
 
@@ -63,6 +68,13 @@ def terminal_speed(mass, rho, area, cd, g=G, az=0.0):
     z'' < -g. Python floats give a NumPy float."""
     xp = _xp(mass, rho, area, cd, g, az)
     return xp.sqrt(xp.maximum(2.0 * mass * (g + az) / (rho * area * cd), 0.0))
+
+
+def terminal_speed_k(k, rho, g=G, az=0.0):
+    """`terminal_speed` from the mass ratio K = m / (CD A): sqrt(2 K (g + z'') / rho) (m/s),
+    clipped at 0 where z'' < -g. V is linear in sqrt(K); `k=1` gives the slope."""
+    xp = _xp(k, rho, g, az)
+    return xp.sqrt(xp.maximum(2.0 * k * (g + az) / rho, 0.0))
 
 
 def cd_from_fall_speed(v, mass, rho, area, g=G):
@@ -155,6 +167,22 @@ def fall_speed(mass, rho, area, cd, mu=None, law: DragLaw | None = None, g=G, az
     x = rho * chute_diameter(area) / (mu * law.re_ref)
     b = law.beta
     return xp.power(v0sq, 1.0 / (2.0 + b)) * xp.power(x, -b / (2.0 + b))
+
+
+def fall_speed_from_log_k(log_k, rho, g=G, *, log_scale=0.0, area=None, mu=None, beta=None,
+                          re_ref=RE_REF):
+    """`fall_speed` in log space, for fits in log K (the measured-falls loop): with
+    log K = `log_k` + `log_scale` (K = m / (CD A) / cd_scale; `log_scale` = -log cd_scale is
+    added last, so a fitted log-scale enters as a plain sum),
+    log V = (log(2 g / rho) + log K - beta log(rho d / (mu re_ref))) / (2 + beta),
+    d = chute_diameter(area). `beta=None`: no Re factor, V = sqrt(2 g K / rho) (`area`, `mu`
+    unused). `g` is the gravity term as is (pass `effective_gravity(g, az)` for z'')."""
+    xp = _xp(log_k, rho, g, log_scale, mu, beta)
+    log_v0sq = xp.log(2.0 * g / rho) + log_k + log_scale
+    if beta is None:
+        return xp.exp(0.5 * log_v0sq)
+    log_x = xp.log(rho * chute_diameter(area) / (mu * re_ref))
+    return xp.exp((log_v0sq - beta * log_x) / (2.0 + beta))
 
 
 # ------------------------------------------------------------------ the drag_law.yaml file
@@ -250,7 +278,8 @@ class DragLawFile:
                      "beta": _number(e.get("beta", 0.0), p, f"laws.{name}.beta", lo=-1.5, hi=1.5)}
             if e.get("cov") is not None:
                 c = np.asarray(e["cov"], float)
-                if c.size != 4 or not np.all(np.isfinite(c)) or np.any(np.diag(c.reshape(2, 2)) < 0):
+                bad = c.size != 4 or not np.all(np.isfinite(c))
+                if bad or np.any(np.diag(c.reshape(2, 2)) < 0):
                     raise DragLawError(f"{p}: laws.{name}.cov = {e['cov']!r}: must be a finite "
                                        "2 x 2 covariance with a non-negative diagonal")
                 entry["cov"] = c.reshape(2, 2).tolist()

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from . import fall
+
 HORIZONTAL = ("raw", "find1", "find2")
 VERTICAL = ("conventional", "eq19")
 
@@ -37,8 +39,10 @@ def horizontal(method: str, vel, acc, vz, az, g):
 
 def terminal_speed(mass, rho, area, cd, g, az=0.0):
     """Fall speed of a point object in equilibrium with drag, sqrt(2 m (g + z'') / (rho A CD));
-    with z'' = 0 it is the still-air terminal speed. Clipped at 0 where z'' < -g."""
-    return jnp.sqrt(jnp.maximum(2.0 * mass * (g + az) / (rho * area * cd), 0.0))
+    with z'' = 0 it is the still-air terminal speed. Clipped at 0 where z'' < -g.
+    `dropjax.fall.terminal_speed`, always on jnp (a JAX array out, like the rest of this
+    module, also for plain-number inputs)."""
+    return fall.terminal_speed(mass, rho, area, cd, g, jnp.asarray(az))
 
 
 def vertical(method: str, vz, az, cd, mass, rho, area, g, cd_const=0.61):

@@ -4,9 +4,10 @@
 For every usable QC file: measured fall speed (-vz, ASPEN's ``dz``; and -d(gpsalt)/dt as a
 check) against ASPEN's constant-CD point-model terminal speed
 
-    V_t = sqrt(2 m g / (rho CD A)),   g = 9.8,   m, A, CD from the file's global attributes,
+    V_t = sqrt(2 m g / (rho CD A)),   g = 9.8,   m, A, CD from the file's global attributes
 
-with rho dry (ASPEN, p / (287.04 T)) and moist (Bolton e_s). Prints the mean ratio
+(``dropjax.fall.terminal_speed``, g = ``dropjax.constants.G``), with rho dry (ASPEN,
+p / (287.04 T)) and moist (Bolton e_s). Prints the mean ratio
 measured/model in height bands and the RMS residual, per sonde type; checks that ASPEN's
 ``w_wind`` is dz + V_t and which density reproduces it; saves a figure (ratio and residual
 against height, all sondes) to ``--out``.
@@ -23,17 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from dropjax.atmosphere import R_DRY_ASPEN, R_DRY_ASPEN_QC, rho_dry, rho_moist
+from dropjax.constants import G  # ASPEN's g, 9.8 (reproduces its w_wind; 9.80665 does not)
+from dropjax.fall import terminal_speed
 from dropjax.io import read_batch, read_qc
 
-G = 9.8  # ASPEN's g (reproduces its w_wind; 9.80665 does not)
 DEFAULT_DATA = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
                 / "pydropsonde_example")
 BANDS_KM = (0.0, 2.0, 5.0, 10.0, 14.5)
-
-
-def terminal_speed(rho, mass_kg, area_m2, cd, g=G):
-    """ASPEN's constant-CD point model: sqrt(2 m g / (rho CD A))."""
-    return np.sqrt(2.0 * mass_kg * g / (rho * cd * area_m2))
 
 
 def gps_fall_speed(ds, half_window_s: float = 1.0):
@@ -61,8 +58,8 @@ def sonde_samples(ds, tmin_s: float):
         "z": z[ok],
         "meas": -vz[ok],
         "meas_gps": gps_fall_speed(ds)[ok],
-        "dry": terminal_speed(rho_dry(p, T), m, area, cd)[ok],
-        "moist": terminal_speed(rho_moist(p, T, rh), m, area, cd)[ok],
+        "dry": terminal_speed(m, rho_dry(p, T), area, cd, G)[ok],
+        "moist": terminal_speed(m, rho_moist(p, T, rh), area, cd, G)[ok],
         "w_aspen": ds.w_aspen.values[ok],
         "drag_coef": cd,
     }
@@ -112,8 +109,8 @@ def check_w_aspen(sondes):
             a = ds.attrs
             p, T, vz, w = ds.p.values, ds["T"].values, ds.vz.values, ds.w_aspen.values
             ok = np.isfinite(p) & np.isfinite(T) & np.isfinite(vz) & np.isfinite(w)
-            vt = terminal_speed(rho_dry(p[ok], T[ok], r_dry), a["mass_kg"], a["chute_area_m2"],
-                                a["drag_coef"])
+            vt = terminal_speed(a["mass_kg"], rho_dry(p[ok], T[ok], r_dry), a["chute_area_m2"],
+                                a["drag_coef"], G)
             r = w[ok] - (vz[ok] + vt)
             worst = max(worst, float(np.max(np.abs(r))))
             med.append(np.median(r))
@@ -192,7 +189,7 @@ def main(argv=None):
         w = np.concatenate([s["w_aspen"] for s in samples])
         print(f"  mean ASPEN w_wind over these samples: {np.nanmean(w):+.3f} m/s")
 
-    print("\nASPEN w_wind = dz + V_t(rho_dry), g = 9.8, m/A/CD from the file:")
+    print(f"\nASPEN w_wind = dz + V_t(rho_dry), g = {G:g}, m/A/CD from the file:")
     for r_dry, (worst, med) in check_w_aspen(sondes).items():
         print(f"  rho = p / ({r_dry:g} T): max |w_wind - (dz + V_t)| = {worst:.2e} m/s, "
               f"median {med:+.2e}")

@@ -1,6 +1,5 @@
 """The `dropjax-simulate` Hydra app end to end, and packaging."""
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -55,8 +54,9 @@ def test_bad_value_gives_one_clear_message_and_no_file(tmp_path):
 
 
 def test_every_subpackage_is_listed_in_pyproject():
-    text = (ROOT / "pyproject.toml").read_text()
-    listed = set(re.search(r"packages = \[(.*?)\]", text).group(1).replace('"', "").replace(" ", "")
-                 .split(","))
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+                 ["packages"])
     found = {"dropjax." + p.parent.name for p in (ROOT / "dropjax").glob("*/__init__.py")}
     assert found <= listed, found - listed

@@ -44,7 +44,8 @@ def test_a_known_drag_law_is_recovered(effect, params, truth):
     f = fit_drag_law(b, re_ref=2.0e5)
     se_s, se_b = f.se
     assert f.status == "converged"
-    assert abs(f.cd_scale - truth[0]) < max(3 * se_s, 1e-3) and abs(f.cd_scale / truth[0] - 1) < 0.015
+    assert abs(f.cd_scale - truth[0]) < max(3 * se_s, 1e-3)
+    assert abs(f.cd_scale / truth[0] - 1) < 0.015
     assert abs(f.beta - truth[1]) < max(3 * se_b, 5e-3) and abs(f.beta - truth[1]) < 0.05
     assert f.loss < f.loss_start
 
@@ -210,7 +211,7 @@ def test_calibrate_target_drag_law_fits_writes_a_loadable_law_and_scores_held_ou
     rep = json.loads((out / "calibration.json").read_text())
     t = rep["types"]["RD41"]
     assert t["n_sondes"] == 6 and rep["status"] == "converged"
-    f, cf = t["replay_fit"], t["closed_form_fit"]
+    f = t["replay_fit"]
     assert abs(f["cd_scale"] - 1 / 1.12) < 3 * f["se_cd_scale"] + 2e-3
     assert t["agreement"]["agree_within_2se"]
     assert t["fit_sondes_fitted"]["vz_rms_ms"] < t["fit_sondes_aspen"]["vz_rms_ms"]

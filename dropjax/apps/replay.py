@@ -52,7 +52,7 @@ def settings(cfg) -> dict:
     if margin == margin and margin < 1.0:
         ck.errors.append(f"integrator.time_margin = {margin}: must be >= 1 (the replay must "
                          "outlast the longest measured fall)")
-    if dt == dt and save_dt == save_dt and dt > 0 and abs(save_dt / dt - round(save_dt / dt)) > 1e-9:
+    if dt > 0 and save_dt > 0 and abs(save_dt / dt - round(save_dt / dt)) > 1e-9:
         ck.errors.append(f"integrator.save_dt = {save_dt} is not a whole multiple of "
                          f"integrator.dt = {dt}")
     if dt == dt and dt > 0.2:

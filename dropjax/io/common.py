@@ -25,6 +25,7 @@ import numpy as np
 import xarray as xr
 
 from ..atmosphere import standard_atmosphere
+from ..constants import SONDES
 
 __all__ = [
     "SondeFileError",
@@ -67,12 +68,10 @@ LAYOUT_VARIABLES = tuple(VARIABLE_ATTRS)
 # Columns a fall analysis cannot do without; all-NaN in any of them rejects the file.
 REQUIRED_NONEMPTY = ("z", "p", "T")
 
-# ASPEN's sonde settings (NOTES.md section 1): (mass kg, chute area m^2) -> label.
-SONDE_TYPES = {
-    "RD41": (0.320, 0.0900),
-    "mini": (0.158, 0.0400),
-    "NOAA-HRD": (0.430, 0.0900),
-}
+# ASPEN's sonde settings (NOTES.md section 1; the presets of `dropjax.constants.SONDES`):
+# label -> (mass kg, chute area m^2).
+SONDE_TYPES = {name: (SONDES[name]["mass"], SONDES[name]["area"])
+               for name in ("RD41", "mini", "NOAA-HRD")}
 
 
 class SondeFileError(ValueError):

@@ -8,25 +8,28 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from .. import fall
 from ..atmosphere import rho_dry, standard_atmosphere
+from ..constants import G, SONDES
 from .common import build_sonde_dataset
 
 __all__ = ["synthetic_sonde", "point_model_fall_speed", "write_avaps_d_like"]
 
 
 def point_model_fall_speed(rho, mass_kg: float, chute_area_m2: float, drag_coef: float,
-                           g: float = 9.8):
-    """Terminal fall speed of ASPEN's constant-CD point model, sqrt(2 m g / (rho CD A))."""
-    return (2.0 * mass_kg * g / (rho * drag_coef * chute_area_m2)) ** 0.5
+                           g: float = G):
+    """Terminal fall speed of ASPEN's constant-CD point model, sqrt(2 m g / (rho CD A)):
+    `dropjax.fall.terminal_speed` with the arguments in this order (rho first)."""
+    return fall.terminal_speed(mass_kg, rho, chute_area_m2, drag_coef, g)
 
 
 def synthetic_sonde(
     *,
     z0: float = 10000.0,
     dt: float = 0.25,
-    mass_kg: float = 0.320,
-    chute_area_m2: float = 0.090,
-    drag_coef: float = 0.61,
+    mass_kg: float = SONDES["RD41"]["mass"],
+    chute_area_m2: float = SONDES["RD41"]["area"],
+    drag_coef: float = SONDES["RD41"]["cd"],
     fall_speed_factor: float = 1.0,
     w_air: float = 0.0,
     rh: float = 0.5,

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import fall
 from .effects import (
     EFFECT_NAMES,
     EFFECTS,
@@ -308,8 +309,8 @@ def drag_by_height(model: Model, S: Samples, bands_km=(0, 2, 5, 10, 15)) -> list
     if m.has("sonde_drag_scatter"):
         V = V * m.q_pop
     rho = S.rho(m.density)
-    re = rho * V * S.diam / S.mu
-    cd = 2.0 * S.mass * m.settings.g / (rho * S.area * V * V)
+    re = fall.reynolds_number(rho, V, S.diam, S.mu)
+    cd = fall.cd_from_fall_speed(V, S.mass, rho, S.area, m.settings.g)
     out = []
     for lo, hi in zip(bands_km[:-1], bands_km[1:]):
         sel = (S.z >= lo * 1e3) & (S.z < hi * 1e3)
@@ -640,8 +641,9 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
                               "rejected": rejected_h} if holdout not in (None, "", []) else None),
                  "kind": kind, "mixed": mixed},
         "settings": _jsonable(dataclasses.asdict(settings)),
-        "baseline": {"description": "ASPEN's point model V_t = sqrt(2 m g / (rho CD A)), m, A, CD "
-                                    "from the file attributes, no vertical air motion",
+        "baseline": {"description": "ASPEN's point model V_t = sqrt(2 m g / (rho CD A)) "
+                                    "(dropjax.fall.terminal_speed), m, A, CD from the file "
+                                    "attributes, no vertical air motion",
                      "density": settings.base_density, "r_dry": settings.features.r_dry,
                      "g": settings.effects.g,
                      "bands_fit": _band_table(S, before_fit),

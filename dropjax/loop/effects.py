@@ -6,11 +6,13 @@ The model's fall speed (m/s, positive down) for sample i of sonde s is built in 
    baseline; ``moist`` after ``humidity``; ``isa`` / ``constant`` are baseline variants that
    ``air_density`` replaces by the data's dry density);
 2. effective gravity ``g_eff = g`` or, with ``vertical_acceleration``, ``g + z''`` (Eq. 19;
-   z'' is the smoothed measured d vz / dt);
+   z'' is the smoothed measured d vz / dt; ``dropjax.fall.effective_gravity``);
 3. drag: ``K = m / (CD A)`` from the file, times ``exp(log_c)`` (``drag_scale``), and with
    ``drag_vs_reynolds`` CD = CD_file exp(-log_k) (Re / Re_ref)^beta, Re = rho V d / mu(T)
    (d = sqrt(4 A / pi), Sutherland's mu), solved in closed form:
-   V^(2 + beta) = (2 g_eff K / rho) (rho d / (mu Re_ref))^(-beta);
+   V^(2 + beta) = (2 g_eff K / rho) (rho d / (mu Re_ref))^(-beta) (the law of
+   ``dropjax.fall.fall_speed`` with the ``DragLaw`` cd_scale = exp(-(log_c + log_k)), beta,
+   re_ref, evaluated in log space by ``dropjax.fall.fall_speed_from_log_k``);
 4. per-sonde factor ``q_s`` on V (``sonde_drag_scatter``);
 5. additive terms: minus the vertical air motion w(z) in height layers shared by the sondes
    (``vertical_air_motion``: -vz = V - w), ``A exp(-t / tau)`` (``release_transient``) and
@@ -32,7 +34,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .features import G, Samples
+from .. import fall
+from ..constants import G
+from .features import Samples
 
 __all__ = [
     "EFFECTS",
@@ -332,22 +336,21 @@ def predict_parts(model: Model, S: Samples):
     st = model.settings
     rho = S.rho(model.density)
     if model.has("vertical_acceleration"):
-        geff = np.maximum(st.g + S.az, st.g_eff_min * st.g)
+        geff = fall.effective_gravity(st.g, S.az, st.g_eff_min)
     else:
         geff = np.full(S.n, st.g)
-    log_k = np.log(S.mass / (S.cd * S.area))
+    # the drag law of dropjax.fall in log space (the fitted log-scales add): K = m / (CD A)
+    # times exp(log_c) (drag_scale) and exp(log_k) (drag_vs_reynolds' own scale), i.e. the
+    # DragLaw cd_scale = exp(-(log_c + log_k)), beta, re_ref = settings.re_ref
+    log_k = np.log(fall.mass_ratio(S.mass, S.cd, S.area))
     if model.has("drag_scale"):
         log_k = log_k + model.shared["drag_scale"][0]
-    log_v0sq = np.log(2.0 * geff / rho) + log_k
     if model.has("drag_vs_reynolds"):
         p = model.shared["drag_vs_reynolds"]
-        beta = p[-1]
-        if p.size == 2:
-            log_v0sq = log_v0sq + p[0]
-        log_x = np.log(rho * S.diam / (S.mu * st.re_ref))
-        V = np.exp((log_v0sq - beta * log_x) / (2.0 + beta))
+        V = fall.fall_speed_from_log_k(log_k, rho, geff, log_scale=p[0] if p.size == 2 else 0.0,
+                                       area=S.area, mu=S.mu, beta=p[-1], re_ref=st.re_ref)
     else:
-        V = np.exp(0.5 * log_v0sq)
+        V = fall.fall_speed_from_log_k(log_k, rho, geff)
     add = np.zeros(S.n)
     if model.has("vertical_air_motion"):
         add -= model.shared["vertical_air_motion"][layer_index(S.z, st)]

@@ -17,7 +17,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..atmosphere import constant_rho, rho_dry, rho_moist, standard_atmosphere_rho
+from ..atmosphere import (
+    R_DRY_ASPEN_QC,
+    TUNNEL_RHO,
+    constant_rho,
+    rho_dry,
+    rho_moist,
+    standard_atmosphere_rho,
+    sutherland_mu,
+)
+from ..constants import G
+from ..fall import chute_diameter
 
 __all__ = [
     "FeatureSettings",
@@ -31,21 +41,9 @@ __all__ = [
     "sutherland_mu",
 ]
 
-G = 9.8  # m s^-2, ASPEN's g (reproduces its w_wind, docs/real_data.md section 5)
-
-# Sutherland's law for air (White, Viscous Fluid Flow): mu = mu0 (T/T0)^1.5 (T0 + S) / (T + S)
-_MU0, _T0, _S = 1.716e-5, 273.15, 110.4
-
-
-def sutherland_mu(T):
-    """Dynamic viscosity of air (Pa s) from temperature (K), Sutherland's law."""
-    T = np.asarray(T, dtype=np.float64)
-    return _MU0 * (T / _T0) ** 1.5 * (_T0 + _S) / (T + _S)
-
-
-def chute_diameter(area_m2):
-    """Equivalent diameter sqrt(4 A / pi) of the drag reference area (the Reynolds length)."""
-    return np.sqrt(4.0 * np.asarray(area_m2, dtype=np.float64) / np.pi)
+# Re-exported here (the loop's names): `G` = `dropjax.constants.G`, ASPEN's g (reproduces its
+# w_wind, docs/real_data.md section 5); `sutherland_mu` = `dropjax.atmosphere.sutherland_mu`;
+# `chute_diameter` = `dropjax.fall.chute_diameter` (the Reynolds length sqrt(4 A / pi)).
 
 
 def smoothed_derivative(t, y, window_s: float):
@@ -87,8 +85,8 @@ class FeatureSettings:
     min_fall_speed: float = 2.0   # m/s; slower samples (splash, on the surface) left out
     accel_window_s: float = 1.0   # d vz / dt window (1 s: the central difference at 2 Hz)
     block_s: float = 10.0         # within-sonde interleaved blocks (per-sonde parameters)
-    r_dry: float = 287.0          # J/kg/K; ASPEN's files use 287.0 (docs/real_data.md sec. 5)
-    rho_constant: float = 1.235   # kg m^-3, the 'constant' density of the baseline variants
+    r_dry: float = R_DRY_ASPEN_QC  # J/kg/K, 287.0: ASPEN's files use it (docs/real_data.md 5)
+    rho_constant: float = TUNNEL_RHO  # kg m^-3 (1.235), the baseline variants' 'constant' density
     min_samples: int = 100        # a sonde with fewer usable samples is rejected by the loop
     thin: int = 1                 # keep every thin-th usable sample
 

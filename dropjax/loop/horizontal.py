@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .features import G, smoothed_derivative
+from ..constants import G
+from .features import smoothed_derivative
 
 __all__ = ["horizontal_residual", "lagged_response", "sonde_horizontal_velocity"]
 

@@ -32,9 +32,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..atmosphere import rho_dry, rho_moist, standard_atmosphere
+from .. import fall
+from ..atmosphere import R_DRY_ASPEN_QC, rho_dry, rho_moist, standard_atmosphere, sutherland_mu
+from ..constants import G, SONDES
 from ..io.common import build_sonde_dataset
-from .features import G, chute_diameter, sutherland_mu
 
 __all__ = [
     "HIDDEN_EFFECTS",
@@ -57,7 +58,7 @@ _DEFAULTS = {
     "gps_noise": {"sigma": 0.3},
     "sonde_drag_scatter": {"sd": 0.04},
 }
-R_SYN = 287.0  # the gas constant of the synthetic dry density (the loop's default)
+R_SYN = R_DRY_ASPEN_QC  # 287.0: the synthetic dry density's gas constant (the loop's default)
 
 
 def true_w(z, effect=None, params=None):
@@ -86,22 +87,23 @@ def _terminal(z, atm, effect, prm, mass, area, cd, q=1.0):
     zg, pg, Tg, rhg = atm
     p, T, rh = np.interp(z, zg, pg), np.interp(z, zg, Tg), np.interp(z, zg, rhg)
     rho = rho_moist(p, T, rh) if effect == "humidity" else rho_dry(p, T, R_SYN)
-    K = mass / (cd * area)
-    if effect == "drag_scale":
-        K = K * prm["c"]
     if effect == "drag_vs_reynolds":
-        beta, re_ref = prm["beta"], prm["re_ref"]
-        x = rho * chute_diameter(area) / (sutherland_mu(T) * re_ref)
-        V = np.exp((np.log(2.0 * G * K / rho) - beta * np.log(x)) / (2.0 + beta))
+        law = fall.DragLaw(cd_scale=1.0, beta=prm["beta"], re_ref=prm["re_ref"], reynolds=True)
+        V = fall.fall_speed(mass, rho, area, cd, sutherland_mu(T), law, g=G)
     else:
-        V = np.sqrt(2.0 * G * K / rho)
+        K = fall.mass_ratio(mass, cd, area)
+        if effect == "drag_scale":
+            K = K * prm["c"]
+        V = fall.terminal_speed_k(K, rho, G)
     return q * V, rho, p, T, rh
 
 
 def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.0,
                    dt: float = 0.5, noise_sd: float = 0.2, noise_tau_s: float = 20.0,
-                   dT0: float | None = None, rh0: float = 0.85, mass_kg: float = 0.320,
-                   chute_area_m2: float = 0.090, drag_coef: float = 0.61,
+                   dT0: float | None = None, rh0: float = 0.85,
+                   mass_kg: float = SONDES["RD41"]["mass"],
+                   chute_area_m2: float = SONDES["RD41"]["area"],
+                   drag_coef: float = SONDES["RD41"]["cd"],
                    launch_time: str = "2024-08-13T12:00:00.000", sonde_id: str = "900000000",
                    u: float = 6.0, v: float = -2.0) -> xr.Dataset:
     """One synthetic measured fall (the readers' layout, ``file_kind='synthetic'``) with the
@@ -172,7 +174,7 @@ def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.
     vz = np.asarray(vzs) + white[:n]
     t = np.arange(n) * dt
     _, _, p, T, rh = _terminal(z, atm, None, prm, mass_kg, chute_area_m2, drag_coef)
-    V_aspen = np.sqrt(2.0 * G * mass_kg / (rho_dry(p, T, R_SYN) * drag_coef * chute_area_m2))
+    V_aspen = fall.terminal_speed(mass_kg, rho_dry(p, T, R_SYN), chute_area_m2, drag_coef, G)
     m_per_deg = 111_195.0
     lat = 13.0 + np.cumsum(np.full(n, v * dt)) / m_per_deg
     lon = -57.0 + np.cumsum(np.full(n, u * dt)) / (m_per_deg * np.cos(np.deg2rad(13.0)))

@@ -16,4 +16,5 @@ from .drag_law import agreement, closed_form_fit, fit_types, law_file
 from .fit import DragLawFit, fit_drag_law, measured_profiles, replay_loss, replay_residuals
 
 __all__ = ["ReplayBatch", "build_batch", "fly", "laws_for", "stack", "compare", "band_table",
-           "fit_types", "law_file", "closed_form_fit", "agreement", "DragLawFit", "fit_drag_law", "measured_profiles", "replay_loss", "replay_residuals"]
+           "fit_types", "law_file", "closed_form_fit", "agreement", "DragLawFit",
+           "fit_drag_law", "measured_profiles", "replay_loss", "replay_residuals"]

@@ -15,7 +15,8 @@ the exact gradient from `jax.value_and_grad` (`method='lbfgs'`, reverse mode wit
 `jax.checkpoint` per saved sample: the choice with per-sonde factors, n + 2 parameters). The
 loss is only piecewise smooth (the measured profile is piecewise linear in height, the landing
 mask switches), so a line search may stop early at the 1e-6 level; the fit stops when a step
-changes the parameters by less than `tol`. The covariance of (cd_scale, beta) is the sandwich clustered by sonde (the
+changes the parameters by less than `tol`. The covariance of (cd_scale, beta) is the sandwich
+clustered by sonde (the
 residuals within a fall are strongly correlated - air motion, model error - so the samples are
 not independent; the sondes are), from the per-sonde Jacobians (`jax.jacfwd`).
 """
@@ -306,7 +307,7 @@ def _clustered_cov(theta, log_q, batch, meas, kw, n_par: int = 2) -> np.ndarray:
     r, J = np.asarray(r, float), np.asarray(J, float)
     S = r.shape[0]
     H = np.einsum("skp,skq->pq", J, J) / S
-    g = -np.einsum("skp,sk->sp", J, r) / S        # per-sonde score (of the mean-over-sondes loss / 2)
+    g = -np.einsum("skp,sk->sp", J, r) / S        # per-sonde score (of half the loss)
     meat = g.T @ g
     Hi = np.linalg.pinv(H)
     cov = Hi @ meat @ Hi * S / max(S - n_par, 1)
