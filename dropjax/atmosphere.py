@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .constants import RHO_TUNNEL
+
 __all__ = [
     "R_DRY_ASPEN",
     "R_DRY_ASPEN_QC",
@@ -47,8 +49,8 @@ EARTH_RADIUS_ISA = 6356766.0  # m, US Standard Atmosphere 1976 (geopotential con
 _ISA_H0, _ISA_T0, _ISA_P0, _ISA_L0 = 0.0, 288.15, 101325.0, -0.0065
 _ISA_H1, _ISA_T1 = 11000.0, 216.65
 _ISA_H2, _ISA_L2 = 20000.0, 0.001
-# Paper's wind-tunnel (and simulation) density, NOTES.md sec. 1.
-TUNNEL_RHO = 1.235
+# Paper's wind-tunnel (and simulation) density, NOTES.md sec. 1 (one home: constants).
+TUNNEL_RHO = RHO_TUNNEL
 # Sutherland's law for air (White, Viscous Fluid Flow, 3rd ed., Table 1-2):
 # mu = mu0 (T / T0)^1.5 (T0 + S) / (T + S): (mu0 Pa s, T0 K, S K).
 MU_SUTHERLAND = (1.716e-5, 273.15, 110.4)

@@ -155,6 +155,12 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
                                         path=table_file, dtype=dtype if dtype in PRECISIONS else None)
     except ValueError as err:
         ck.errors.append(f"aero.table: {err}")
+    measured_release = None
+    if wind_kind == "sounding" and _get(cfg, "wind.release_from_file", True):
+        measured_release = _measured_release(ck, cfg)
+        if measured_release is not None:  # the file's first free-fall height, its measured vz
+            z_rel = measured_release.z_start
+            duration = max(duration, 1.3 * measured_release.duration)
     air = _build_air(ck, cfg, air_kind, dtype if dtype in PRECISIONS else None)
     drag = build_drag_law(ck, cfg, dtype if dtype in PRECISIONS else None)
     if dtype == "float64" and not jax.config.jax_enable_x64:
@@ -209,7 +215,9 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     if t_last < t_first:
         ck.errors.append(f"ensemble.t_last = {t_last} < ensemble.t_first = {t_first}")
     vz_off = _get(cfg, "release.vz_offset")
-    if vz_off is None:
+    if measured_release is not None and wind is not None:
+        vz_off = measured_release.vz_start - float(wind(0.0, jnp.asarray(z_rel))[2])
+    elif vz_off is None:
         cd0 = cd if model_name == "point" else float(aero_mod.coefficients(
             aero_mod.prepare(table, interp), jnp.asarray(0.0, table.alpha.dtype))[0])
         vz_off = -float(fall.fall_speed(mass, rho_rel, area, cd0, mu_rel, drag, g))
@@ -270,6 +278,21 @@ def _read_one(path):
     if not res.sondes:
         raise ValueError("no sonde file found there")
     return res.sondes[0]
+
+
+def _measured_release(ck: Checker, cfg: dict):
+    """The free fall of `wind.file` (`sounding.measured_fall`): where and how fast the
+    measured sonde starts, and how long it falls."""
+    from .sounding import SoundingError, measured_fall
+
+    ds = _read_sounding(ck, "wind.file", _get(cfg, "wind.file"))
+    if ds is None:
+        return None
+    try:
+        return measured_fall(ds)
+    except SoundingError as err:
+        ck.errors.append(f"wind.file = {_get(cfg, 'wind.file')}: {err.reason}")
+        return None
 
 
 def _build_air(ck: Checker, cfg: dict, kind: str, dtype):

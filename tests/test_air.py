@@ -165,3 +165,35 @@ def test_gradient_in_the_drag_law_and_the_sounding_matches_finite_differences(mo
         xm[i] = xm[i] - h
         fd = (loss(*xp) - loss(*xm)) / (2 * h)
         assert float(g[i]) == pytest.approx(float(fd), rel=1e-5), i
+
+
+def test_the_simulator_flies_a_measured_file_from_its_own_release(tmp_path):
+    """wind=sounding air=sounding: release at the file's first free-fall height with its
+    measured vz, through its own air and wind; a synthetic RD41 fall at ASPEN's terminal
+    speed (no drag offset) lands when the file says, and falls at its speed at every height."""
+    from hydra import compose, initialize_config_module
+
+    from dropjax import io
+    from dropjax.loop.synthetic import synthetic_fall
+    from dropjax.simconfig import build_simulation
+    from dropjax.sounding import measured_fall
+
+    ds = synthetic_fall(None, seed=3, z0=6000.0, noise_sd=0.0)
+    path = io.write_aspen_qc_like(ds, tmp_path / "D20240813_120000QC.nc", dtype="float64")
+    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
+        cfg = compose(config_name="simulate", overrides=[
+            "model=point", "sonde=RD41", "wind=sounding", f"wind.file={path}",
+            "air=sounding", f"air.file={path}", "ensemble.n_drops=1"])
+    sim = build_simulation(cfg)
+    mf = measured_fall(io.read_qc(path))
+    assert float(sim.release.z) == pytest.approx(mf.z_start)
+    assert sim.n_save * 0.5 >= 1.3 * mf.duration - 0.5
+    tr = integrate.simulate_ensemble(sim.model, sim.params, sim.wind, sim.release_times,
+                                     sim.release, sim.dt, sim.n_inner, sim.n_save)
+    # the file falls from z_start to ~0 m in mf.duration (its last sample is just above 0)
+    t_to_end = float(np.interp(-mf.z_end, -np.asarray(tr.y[0, :, 2]), np.asarray(tr.t[0])))
+    assert t_to_end == pytest.approx(mf.duration, rel=2e-3)
+    z, vz = np.asarray(tr.y[0, :, 2]), np.asarray(tr.y[0, :, 5])
+    keep = (z > mf.z_end + 50) & (np.asarray(tr.t[0]) > 5.0)
+    v_file = np.interp(z[keep], mf.z[::-1], mf.vz[::-1])
+    np.testing.assert_allclose(vz[keep], v_file, atol=0.03)  # the relaxation lag, ~1 cm/s
