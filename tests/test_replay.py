@@ -226,3 +226,20 @@ def test_calibrate_target_drag_law_fits_writes_a_loadable_law_and_scores_held_ou
             f"drag_law.file={out / 'drag_law.yaml'}", "drag_law.sonde_type=RD41"])
     sim = build_simulation(cfg)
     assert float(sim.params.drag.cd_scale) == pytest.approx(f["cd_scale"])
+
+
+def test_per_sonde_drag_factors_are_recovered_by_lbfgs_on_jax_grad():
+    """Three sondes, each with its own drag offset (c = 1, 1.06, 1.12 on m/(CD A)): with a
+    weak prior (sd 1) the shared scale times each q_s recovers 1/c_s; a tight prior (sd 0.2)
+    shrinks the factors toward the shared scale (the geometric mean), never past it."""
+    cs = (1.0, 1.06, 1.12)
+    b = build_batch([synthetic_fall("drag_scale", {"c": c}, seed=40 + i, z0=2500.0,
+                                    noise_sd=0.05) for i, c in enumerate(cs)])
+    truth = np.array([1.0 / c for c in cs])
+    f = fit_drag_law(b, reynolds=False, per_sonde=True, sonde_sd=1.0)
+    np.testing.assert_allclose(f.cd_scale * f.q, truth, rtol=2e-3)
+    assert f.status == "converged" and f.loss < 0.05 * f.loss_start
+    tight = fit_drag_law(b, reynolds=False, per_sonde=True, sonde_sd=0.2)
+    dev_w = np.log(f.cd_scale * f.q / f.cd_scale)
+    dev_t = np.log(tight.cd_scale * tight.q / tight.cd_scale)
+    assert np.all(np.abs(dev_t) < np.abs(dev_w)) and np.all(np.sign(dev_t) == np.sign(dev_w))

@@ -609,6 +609,8 @@ def run_drag_law(c: dict, out_dir: Path) -> dict:
     re_ref = ck.number("target.re_ref")
     n_beta = ck.number("target.min_sondes_beta")
     hum = ck.choice("target.fall.humidity", ("dry", "moist"))
+    per_sonde = bool(c["target"].get("per_sonde", False))
+    sonde_sd = ck.number("target.sonde_sd", 0.05)
     fs = FallSettings(skip_start_s=ck.number("target.fall.skip_start_s", allow_zero=True),
                       min_fall_speed=ck.number("target.fall.min_fall_speed", allow_zero=True),
                       min_samples=int(ck.number("target.fall.min_samples") or 1),
@@ -621,6 +623,7 @@ def run_drag_law(c: dict, out_dir: Path) -> dict:
              "replay", len(batch.sondes), len(rejected))
     fits, rej = replay.fit_types(
         batch.sondes, settings=fs, model=model, re_ref=re_ref, min_sondes_beta=int(n_beta),
+        per_sonde=per_sonde, sonde_sd=sonde_sd,
         progress=lambda typ, it, loss, s, b: log.info("  %s: iteration %d, loss %.4f m2/s2, "
                                                        "cd_scale %.4f, beta %.4f", typ, it,
                                                        loss, s, b))

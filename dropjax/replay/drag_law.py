@@ -31,8 +31,10 @@ def _types(datasets) -> dict[str, list]:
 
 def fit_types(datasets, *, settings: FallSettings = FallSettings(), model: str = "point",
               re_ref: float = fall_mod.RE_REF, min_sondes_beta: int = 5, progress=None,
-              dtype=None) -> tuple[dict, list]:
-    """Fit each sonde type's law. Returns `({type: (DragLawFit, ReplayBatch)}, rejected)`."""
+              dtype=None, per_sonde: bool = False, sonde_sd: float = 0.05
+              ) -> tuple[dict, list]:
+    """Fit each sonde type's law (with `per_sonde`, also a factor q_s on each sonde's CD,
+    prior ln q_s ~ N(0, sonde_sd^2)). Returns `({type: (DragLawFit, ReplayBatch)}, rejected)`."""
     fits, rejected = {}, []
     for typ, group in sorted(_types(datasets).items()):
         try:
@@ -44,7 +46,8 @@ def fit_types(datasets, *, settings: FallSettings = FallSettings(), model: str =
         reynolds = batch.n >= min_sondes_beta
         cb = None if progress is None else (
             lambda it, loss, s, b, typ=typ: progress(typ, it, loss, s, b))
-        fits[typ] = (fit_drag_law(batch, reynolds=reynolds, re_ref=re_ref, progress=cb), batch)
+        fits[typ] = (fit_drag_law(batch, reynolds=reynolds, re_ref=re_ref, progress=cb,
+                                  per_sonde=per_sonde, sonde_sd=sonde_sd), batch)
     return fits, rejected
 
 

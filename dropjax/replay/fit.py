@@ -199,7 +199,7 @@ def fit_drag_law(batch: ReplayBatch, *, reynolds: bool = True, per_sonde: bool =
 
     def fun(x):
         v, g = vg(x)
-        g = np.asarray(g, float)
+        g = np.array(g, dtype=float)  # a writable copy
         if not reynolds:
             g[1] = 0.0
         it["n"] += 1

@@ -11,6 +11,8 @@ target:
   re_ref: 2.0e5
   min_sondes_beta: 5    # a type with fewer sondes gets the scale only (beta = 0)
   holdout: null         # held-out sondes (file | folder | glob | list): scored, never fitted
+  per_sonde: false      # also a factor q_s on each sonde's CD (L-BFGS on jax.grad; slower)
+  sonde_sd: 0.05        # its prior: ln q_s ~ N(0, sonde_sd^2)
   fall:
     skip_start_s: 10.0
     min_fall_speed: 2.0
