@@ -107,6 +107,21 @@ class Checker:
             raise ConfigError("invalid configuration:\n  " + "\n  ".join(self.errors))
 
 
+def check_writable(out_dir) -> None:
+    """The run directory can be created and written, or `ConfigError` naming it (before any
+    work: nothing is computed for a run that could not be saved)."""
+    from pathlib import Path
+
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".write_probe"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
+
+
 def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> Simulation:
     """Validate `cfg` and build the simulation inputs (see module docstring).
 

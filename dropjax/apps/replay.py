@@ -101,11 +101,11 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     from dropjax.output import write_atomic, write_json_atomic
     from dropjax.replay import build_batch, compare, fly
     from dropjax.replay import output as rout
-    from dropjax.simconfig import ConfigError
+    from dropjax.simconfig import ConfigError, check_writable
     from dropjax.sounding import SoundingError
 
     st = settings(cfg)
-    _check_writable(out_dir)
+    check_writable(out_dir)
     timing = {}
     t0 = time.perf_counter()
     batch_read = io.read_batch(_source(cfg.data), kind=str(cfg.kind), mixed="keep")
@@ -160,18 +160,6 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     write_json_atomic(rep, out_dir / cfg.output.json)
     log.info("wrote %s", out_dir / cfg.output.json)
     return rep
-
-
-def _check_writable(out_dir: Path) -> None:
-    from dropjax.simconfig import ConfigError
-
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        probe = out_dir / ".write_probe"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
 
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="replay")

@@ -52,18 +52,6 @@ def default_cache_dir() -> Path:
     return Path(base) / "dropjax"
 
 
-def _check_writable(out_dir: Path):
-    from dropjax.simconfig import ConfigError
-
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        probe = out_dir / ".write_probe"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
-
-
 def check_pipeline_options(cfg) -> None:
     """Retrieval options that the run cannot serve, refused before any expensive work."""
     from dropjax import retrieval as ret
@@ -130,10 +118,10 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if cfg.integrator.precision == "float64":
         jax.config.update("jax_enable_x64", True)
     from dropjax.output import trajectory_dataset, write_atomic
-    from dropjax.simconfig import ConfigError, build_simulation
+    from dropjax.simconfig import ConfigError, build_simulation, check_writable
 
     timing = _Timer()
-    _check_writable(out_dir)
+    check_writable(out_dir)
     gridded = cfg.wind.kind == "gridded"
     fcfg = None
     if gridded:
