@@ -16,26 +16,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-_VARS = {
-    # name: (standard_name or None, units, long_name)
-    "x": ("projection_x_coordinate", "m", "eastward displacement from the release point"),
-    "y": ("projection_y_coordinate", "m", "northward displacement from the release point"),
-    "z": ("height", "m", "height above ground"),
-    "vx": ("platform_speed_wrt_ground_eastward", "m s-1", "sonde eastward velocity"),
-    "vy": ("platform_speed_wrt_ground_northward", "m s-1", "sonde northward velocity"),
-    "vz": ("platform_speed_wrt_ground_upward", "m s-1", "sonde upward velocity (negative falling)"),
-    "ax": (None, "m s-2", "sonde eastward acceleration"),
-    "ay": (None, "m s-2", "sonde northward acceleration"),
-    "az": (None, "m s-2", "sonde upward acceleration"),
-    "u_true": ("eastward_wind", "m s-1", "wind at the sonde, eastward"),
-    "v_true": ("northward_wind", "m s-1", "wind at the sonde, northward"),
-    "w_true": ("upward_air_velocity", "m s-1", "wind at the sonde, upward"),
-    "cd": (None, "1", "drag coefficient acting on the sonde"),
-    "theta": ("platform_pitch", "degree", "body-axis tilt from the vertical, toward +x"),
-    "alpha": (None, "degree", "angle of attack"),
-    "omega": ("platform_pitch_rate", "degree s-1", "pitch rate"),
-}
-
+from . import cf
 
 def trajectory_dataset(traj, state_names, release_times, meta: dict) -> xr.Dataset:
     """An xarray Dataset of an ensemble `Trajectory` (numpy-converted here)."""
@@ -51,14 +32,11 @@ def trajectory_dataset(traj, state_names, release_times, meta: dict) -> xr.Datas
         cols["omega"] = np.degrees(cols["omega"])
         cols["alpha"] = np.degrees(np.asarray(traj.alpha, float))
     data = {}
-    for name, (std, units, long) in _VARS.items():
+    for name in cf.VARIABLES:
         if name not in cols:
             continue
         v = np.where(landed, np.nan, cols[name])
-        attrs = {"units": units, "long_name": long}
-        if std:
-            attrs["standard_name"] = std
-        data[name] = (("drop", "time"), v, attrs)
+        data[name] = (("drop", "time"), v, cf.attrs(name))
     t = np.asarray(traj.t, float)[0]
     ds = xr.Dataset(
         data,

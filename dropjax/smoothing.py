@@ -68,16 +68,6 @@ def smooth_profile(z: np.ndarray, y: np.ndarray, scale: float) -> np.ndarray:
     return out
 
 
-def smooth_profiles(z: np.ndarray, y: np.ndarray, scale: float, valid=None) -> np.ndarray:
-    """`smooth_profile` for every row of (n_drops, n_samples) arrays; invalid samples
-    (`valid` False) are ignored and returned as NaN."""
-    z = np.asarray(z, float)
-    y = np.asarray(y, float)
-    if valid is not None:
-        y = np.where(np.asarray(valid), y, np.nan)
-    return np.stack([smooth_profile(z[i], y[i], scale) for i in range(z.shape[0])])
-
-
 def lam_for_period(period, dt):
     """Discrete penalty weight whose half-response period is `period` (s) at spacing `dt`."""
     return (2.0 * jnp.sin(jnp.pi * dt / period)) ** -4

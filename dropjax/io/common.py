@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .. import cf
 from ..atmosphere import standard_atmosphere
 from ..constants import SONDES
 
@@ -37,32 +38,8 @@ __all__ = [
     "check_fall",
 ]
 
-# CF attributes of the common layout. No CF standard name exists for the velocity of a
-# platform (the sonde) in components, so vx, vy and vz carry long names only.
-VARIABLE_ATTRS: dict[str, dict[str, str]] = {
-    "z": {"standard_name": "altitude", "units": "m",
-          "long_name": "GPS altitude above mean sea level", "positive": "up"},
-    "z_geopotential": {"standard_name": "geopotential_height", "units": "m",
-                       "long_name": "geopotential altitude (hydrostatic, from p, T, RH)"},
-    "p": {"standard_name": "air_pressure", "units": "Pa", "long_name": "air pressure"},
-    "T": {"standard_name": "air_temperature", "units": "K", "long_name": "air temperature"},
-    "rh": {"standard_name": "relative_humidity", "units": "1",
-           "long_name": "relative humidity (fraction, over water)"},
-    "u": {"standard_name": "eastward_wind", "units": "m s-1",
-          "long_name": "eastward wind retrieved by ASPEN"},
-    "v": {"standard_name": "northward_wind", "units": "m s-1",
-          "long_name": "northward wind retrieved by ASPEN"},
-    "vx": {"units": "m s-1", "long_name": "eastward velocity of the sonde (GPS, raw)",
-           "comment": "from the AVAPS 'Wind Dir/Wind Spd' columns, a direction the sonde "
-                      "moves FROM: vx = -spd sin(dir)"},
-    "vy": {"units": "m s-1", "long_name": "northward velocity of the sonde (GPS, raw)",
-           "comment": "vy = -spd cos(dir), see vx"},
-    "vz": {"units": "m s-1", "long_name": "upward velocity of the sonde (negative when falling)"},
-    "w_aspen": {"standard_name": "upward_air_velocity", "units": "m s-1",
-                "long_name": "ASPEN vertical wind w = dz + V_t(rho_dry), constant-CD point model"},
-    "lat": {"standard_name": "latitude", "units": "degrees_north", "long_name": "latitude"},
-    "lon": {"standard_name": "longitude", "units": "degrees_east", "long_name": "longitude"},
-}
+# CF attributes of the common layout: one table for the whole project (dropjax.cf).
+VARIABLE_ATTRS: dict[str, dict[str, str]] = cf.LAYOUT
 LAYOUT_VARIABLES = tuple(VARIABLE_ATTRS)
 
 # Columns a fall analysis cannot do without; all-NaN in any of them rejects the file.

@@ -7,25 +7,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .. import cf
 from .compare import BAND_M
 
 __all__ = ["replay_dataset", "report", "figures"]
-
-_ATTRS = {
-    "z_sim": ("altitude", "m", "simulated GPS altitude"),
-    "z_meas": ("altitude", "m", "measured GPS altitude"),
-    "vz_sim": (None, "m s-1", "simulated sonde upward velocity (negative falling)"),
-    "vz_meas": (None, "m s-1", "measured sonde upward velocity (negative falling)"),
-    "vz_sim_at_measured_height": (None, "m s-1", "simulated sonde upward velocity at the "
-                                  "measured sample's height"),
-    "vz_residual": (None, "m s-1", "measured minus simulated upward velocity at the same "
-                    "height (negative: the sonde falls faster than the model)"),
-    "x_sim": (None, "m", "simulated eastward displacement from the first free-fall sample"),
-    "y_sim": (None, "m", "simulated northward displacement from the first free-fall sample"),
-    "x_meas": (None, "m", "measured eastward displacement from the first free-fall sample"),
-    "y_meas": (None, "m", "measured northward displacement from the first free-fall sample"),
-}
-
 
 def replay_dataset(batch, result: dict, meta: dict) -> xr.Dataset:
     """CF discrete-sampling-geometry trajectories (dims `trajectory`, `time`): the simulated
@@ -35,7 +20,7 @@ def replay_dataset(batch, result: dict, meta: dict) -> xr.Dataset:
     nt = int(batch.n_save)
     save_dt = float(batch.dt) * batch.n_inner
     t = np.arange(nt) * save_dt
-    cols = {k: np.full((n, nt), np.nan) for k in _ATTRS}
+    cols = {k: np.full((n, nt), np.nan) for k in cf.REPLAY}
     for i, s in enumerate(result["series"]):
         sim = s["sim"]
         k = sim["t"].size
@@ -50,13 +35,8 @@ def replay_dataset(batch, result: dict, meta: dict) -> xr.Dataset:
                 col = np.interp(t, s["t"][ok], v[ok])
                 col[~inside] = np.nan
                 cols[name][i] = col
-    data = {}
-    for name, (std, units, long) in _ATTRS.items():
-        attrs = {"units": units, "long_name": long}
-        if std:
-            attrs["standard_name"] = std
-            attrs["positive"] = "up"
-        data[name] = (("trajectory", "time"), cols[name], attrs)
+    data = {name: (("trajectory", "time"), cols[name], cf.attrs(name, cf.REPLAY))
+            for name in cf.REPLAY}
     sondes = result["sondes"]
     ds = xr.Dataset(data, coords={
         "time": ("time", t, {"units": "s", "long_name": "time since the first free-fall sample",

@@ -7,6 +7,7 @@ import jax
 import numpy as np
 import xarray as xr
 
+from .. import cf
 from .config import FieldConfig
 from .spectra import params_from_config
 from .synthesis import Grid, synthesize
@@ -14,13 +15,6 @@ from .targets import heights, mean_profile
 from .threads import lapack_threads
 
 ALGORITHM_VERSION = 1  # bump when a change alters the field for a given config (cache key)
-
-_VARS = {
-    "u": ("eastward_wind", "eastward wind (log-law mean + fluctuation)"),
-    "v": ("northward_wind", "northward wind fluctuation"),
-    "w": ("upward_air_velocity", "upward air velocity fluctuation"),
-}
-
 
 def fluctuations(cfg: FieldConfig, key=None, info: dict | None = None):
     """The jitted synthesis for a config: u', v', w' as a JAX array (3, nz, nt).
@@ -75,9 +69,8 @@ def generate_field(cfg: FieldConfig) -> xr.Dataset:
     z = heights(cfg)
     x[0] += mean_profile(cfg, z).astype(x.dtype)[:, None]
     data = {}
-    for i, (name, (std, long)) in enumerate(_VARS.items()):
-        data[name] = (("time", "height"), np.ascontiguousarray(x[i].T),
-                      {"standard_name": std, "long_name": long, "units": "m s-1"})
+    for i, name in enumerate(cf.FIELD):
+        data[name] = (("time", "height"), np.ascontiguousarray(x[i].T), cf.attrs(name, cf.FIELD))
     coords = {
         "time": ("time", cfg.dt * np.arange(cfg.nt), {"standard_name": "time", "units": "s",
                                                       "long_name": "time since field start"}),
