@@ -16,6 +16,7 @@ from .threads import lapack_threads
 
 ALGORITHM_VERSION = 1  # bump when a change alters the field for a given config (cache key)
 
+
 def fluctuations(cfg: FieldConfig, key=None, info: dict | None = None):
     """The jitted synthesis for a config: u', v', w' as a JAX array (3, nz, nt).
 
