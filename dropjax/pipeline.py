@@ -41,6 +41,9 @@ VERTICAL_VARIANTS = {
     "eq19_fd": ("eq19", "fd", "true"),
     "eq19_const_cd": ("eq19", "true", "const"),
     "eq19_fd_const_cd": ("eq19", "fd", "const"),
+    # z', z'' of a smoothing spline through the 2 Hz positions (sampling.spline_derivatives)
+    "eq19_spline": ("eq19", "spline", "true"),
+    "eq19_spline_const_cd": ("eq19", "spline", "const"),
 }
 
 
@@ -69,17 +72,19 @@ def retrieve_all(traj, phys: dict, horizontal_derivatives: str = "true", filter_
     """
     s_true = sample(traj, "true")
     s_fd = sample(traj, "fd")
+    s_spl = sample(traj, "spline")
+    by_der = {"true": s_true, "fd": s_fd, "spline": s_spl}
     sh = s_true if horizontal_derivatives == "true" else s_fd
     g = phys["g"]
     out = {"z": _np(s_true.z), "t": _np(s_true.t), "valid": np.asarray(s_true.valid),
-           "valid_fd": np.asarray(s_fd.valid),
+           "valid_fd": np.asarray(s_fd.valid), "valid_spline": np.asarray(s_spl.valid),
            "u_true": _np(s_true.u), "v_true": _np(s_true.v), "w_true": _np(s_true.w),
            "az": _np(s_true.az), "vx": _np(s_true.vx)}
     for m in ret.HORIZONTAL:
         out[f"u_{m}"] = _np(ret.horizontal(m, sh.vx, sh.ax, sh.vz, sh.az, g))
         out[f"v_{m}"] = _np(ret.horizontal(m, sh.vy, sh.ay, sh.vz, sh.az, g))
     for name, (method, der, cd) in VERTICAL_VARIANTS.items():
-        s = s_true if der == "true" else s_fd
+        s = by_der[der]
         cdv = s.cd if cd == "true" else phys["cd_const"]
         out[f"w_{name}"] = _np(ret.vertical(method, s.vz, s.az, cdv, phys["mass"], phys["rho"],
                                             phys["area"], g, phys["cd_const"]))
@@ -120,9 +125,9 @@ def evaluate(r: dict, truth: dict, bins: comp.Bins, horizontal: str = "find1",
             prof[f"ti_{m}_filt"] = sf["ti"]
             scores.setdefault("ti_rmse_pct_filtered", {})[m] = 100 * _rms((sf["ti"] - truth["ti"])[has])
     u_h = r[f"u_{horizontal}"]
+    valid_by = {"true": r["valid"], "fd": r["valid_fd"], "spline": r["valid_spline"]}
     for name, (method, der, cd) in VERTICAL_VARIANTS.items():
-        valid = r["valid"] if der == "true" else r["valid_fd"]
-        valid = valid & valid_h
+        valid = valid_by[der] & valid_h
         err = r[f"w_{name}"] - r["w_true"]
         ms, _, _ = comp.weighted_mean(bins, z, err * err, valid)
         mae, _, _ = comp.weighted_mean(bins, z, np.abs(err), valid)

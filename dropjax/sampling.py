@@ -1,9 +1,12 @@
 """Pseudo-observations from simulated trajectories: 2 Hz samples and derivatives.
 
 A sonde measures its position (GPS) at 2 Hz; velocities and accelerations are
-either the simulation's true values or first-order backward differences of the
-sampled positions (what processing of real data does). Samples after landing,
-and the first samples of a backward difference, are masked out.
+the simulation's true values (`true`), first-order backward differences of the
+sampled positions (`fd`), or the derivatives of a smoothing spline through the
+sampled positions (`spline`: the discrete k = 2 spline of `dropjax.smoothing`, the
+Whittaker-Henderson smoother, with a half-response period `spline_period` s, then
+central differences; what ASPEN-like processing of a GPS track does). Samples after
+landing, and the samples a difference cannot serve, are masked out.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-DERIVATIVES = ("true", "fd")
+DERIVATIVES = ("true", "fd", "spline")
+#: Half-response period (s) of the position spline of `derivatives='spline'`.
+SPLINE_PERIOD_S = 1.0
 
 
 @jax.tree_util.register_dataclass
@@ -51,14 +56,37 @@ def backward_difference(x: jax.Array, dt) -> jax.Array:
     return jnp.concatenate([jnp.full(x.shape[:-1] + (1,), jnp.nan, x.dtype), d], axis=-1)
 
 
-def sample(traj, derivatives: str = "true") -> Samples:
+def central_difference(x: jax.Array, dt, order: int = 1) -> jax.Array:
+    """Central first ((x_{k+1} - x_{k-1}) / 2 dt) or second ((x_{k+1} - 2 x_k + x_{k-1}) /
+    dt^2) difference along the last axis; NaN at both ends."""
+    if order == 1:
+        d = (x[..., 2:] - x[..., :-2]) / (2.0 * dt)
+    else:
+        d = (x[..., 2:] - 2.0 * x[..., 1:-1] + x[..., :-2]) / (dt * dt)
+    pad = jnp.full(x.shape[:-1] + (1,), jnp.nan, x.dtype)
+    return jnp.concatenate([pad, d, pad], axis=-1)
+
+
+def spline_derivatives(x: jax.Array, valid: jax.Array, dt, period):
+    """Velocity and acceleration of uniformly sampled positions `x` (B, n) through the
+    discrete smoothing spline (half-response period `period` s; samples with `valid` False
+    ignored), by central differences. Returns `(v, a)`; NaN at the ends."""
+    from .smoothing import lam_for_period, smooth_series_banded
+
+    lam = jnp.full(x.shape[:-1], lam_for_period(period, dt), x.dtype)
+    f = smooth_series_banded(jnp.where(valid, x, 0.0), valid.astype(x.dtype), lam)
+    return central_difference(f, dt, 1), central_difference(f, dt, 2)
+
+
+def sample(traj, derivatives: str = "true", spline_period: float = SPLINE_PERIOD_S) -> Samples:
     """Observations from an ensemble `Trajectory` (already at the save rate).
 
     **Arguments:**
     - `traj`: `dropjax.integrate.Trajectory` with a leading drop axis.
     - `derivatives`: 'true' uses the simulated velocities and accelerations;
       'fd' differences the sampled positions once (velocity) and twice
-      (acceleration) with first-order backward differences.
+      (acceleration) with first-order backward differences; 'spline' takes them from
+      the smoothing spline of the positions (`spline_derivatives`, `spline_period` s).
 
     **Returns:** `Samples`.
     """
@@ -69,6 +97,13 @@ def sample(traj, derivatives: str = "true") -> Samples:
     if derivatives == "true":
         vel = [y[..., 3], y[..., 4], y[..., 5]]
         acc = [traj.accel[..., 0], traj.accel[..., 1], traj.accel[..., 2]]
+    elif derivatives == "spline":
+        dt = traj.t[0, 1] - traj.t[0, 0]
+        va = [spline_derivatives(y[..., i], valid, dt, spline_period) for i in range(3)]
+        vel, acc = [v for v, _ in va], [a for _, a in va]
+        valid = valid & jnp.isfinite(acc[2])
+        # a central difference reaching past the landing uses a frozen position: drop it
+        valid = valid & jnp.concatenate([valid[..., 1:], jnp.zeros_like(valid[..., :1])], -1)
     else:
         dt = traj.t[..., 1:2] - traj.t[..., 0:1]
         vel = [backward_difference(y[..., i], dt) for i in range(3)]

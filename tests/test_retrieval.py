@@ -5,6 +5,7 @@ import pytest
 from helpers import release, run
 
 from dropjax import composite, constants as C, retrieval, sampling, smoothing, wind
+from dropjax import retrieval as ret
 
 f = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
 
@@ -152,3 +153,52 @@ def test_banded_filter_equals_dense_solve():
     lam = jnp.asarray([0.1, 3.0, 50.0, 800.0])
     dense = np.stack([np.asarray(smoothing.smooth_series(y[i], w[i], lam[i])) for i in range(4)])
     np.testing.assert_allclose(smoothing.smooth_series_banded(y, w, lam), dense, rtol=1e-8, atol=1e-9)
+
+
+def test_spline_derivatives_of_2hz_positions_recover_velocity_and_acceleration():
+    """Positions z(t) = a sin(2 pi t / P) sampled at 2 Hz: the position spline's central
+    differences give z' and z'' with the filter's response at P (1 / (1 + lam (2 sin(pi dt /
+    P))^4) for the smoothing, times the central differences' sin(w dt)/(w dt) and
+    sinc^2(w dt / 2)), while backward differences lag by half a step."""
+    dt, period, p_fil = 0.5, 20.0, 1.0
+    t = jnp.arange(400) * dt
+    w = 2 * np.pi / period
+    x = (3.0 * jnp.sin(w * t))[None, :]
+    valid = jnp.ones_like(x, bool)
+    v, a = sampling.spline_derivatives(x, valid, dt, p_fil)
+    h_s = 1.0 / (1.0 + (2 * np.sin(np.pi * dt / p_fil)) ** -4 * (2 * np.sin(np.pi * dt / period)) ** 4)
+    g1 = h_s * np.sin(w * dt) / (w * dt)
+    g2 = h_s * (np.sin(w * dt / 2) / (w * dt / 2)) ** 2
+    mid = slice(40, 360)  # away from the ends (the smoother's edge)
+    np.testing.assert_allclose(np.asarray(v[0, mid]), g1 * 3.0 * w * np.cos(w * t[mid]),
+                               atol=2e-4)
+    np.testing.assert_allclose(np.asarray(a[0, mid]), -g2 * 3.0 * w * w * np.sin(w * t[mid]),
+                               atol=2e-4)
+    assert np.isnan(np.asarray(v[0, 0])) and np.isnan(np.asarray(a[0, -1]))
+
+
+def test_eq19_with_spline_derivatives_keeps_most_of_the_gain_in_a_turbulent_field():
+    """In a gusty field sampled at 2 Hz, Eq. 19 with the position spline's z', z'' beats both
+    the conventional retrieval and Eq. 19 with backward differences (measured here: RMS
+    0.12 m/s against 0.48 conventional and 0.33 with backward differences; 0.06 with the
+    simulated z', z'')."""
+    rng = np.random.default_rng(3)
+    nt, nz = 3000, 13
+    uvw = rng.normal(size=(nt, nz, 3)).cumsum(axis=0) * 0.15
+    uvw -= uvw.mean(axis=0)
+    uvw[..., 0] += np.linspace(5.0, 20.0, nz)
+    g = wind.GriddedWind(jnp.asarray(uvw), jnp.asarray(0.0), jnp.asarray(0.1),
+                         jnp.asarray(0.0), jnp.asarray(50.0))
+    tr = run("point", g, times=np.linspace(0, 200, 12), n_save=140)
+    st = sampling.sample(tr, "true")
+
+    def rms(der):
+        s = sampling.sample(tr, der)
+        w_ = ret.vertical("eq19", s.vz, s.az, 0.61, C.MASS, C.RHO_TUNNEL, C.AREA, C.G)
+        ok = np.asarray(s.valid & st.valid)
+        return float(np.sqrt(np.mean(np.asarray(w_ - st.w)[ok] ** 2)))
+
+    wc = ret.vertical("conventional", st.vz, st.az, 0.61, C.MASS, C.RHO_TUNNEL, C.AREA, C.G)
+    conv = float(np.sqrt(np.mean(np.asarray(wc - st.w)[np.asarray(st.valid)] ** 2)))
+    assert rms("spline") < 0.4 * conv
+    assert rms("spline") < 0.5 * rms("fd")
