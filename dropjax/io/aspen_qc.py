@@ -23,6 +23,7 @@ import numpy as np
 import xarray as xr
 
 from .common import SondeFileError, build_sonde_dataset, check_fall
+from .physical import check_consistency, mask_impossible
 
 __all__ = ["read_qc", "write_aspen_qc_like", "QC_REQUIRED", "QC_VARIABLES"]
 
@@ -220,9 +221,10 @@ def read_qc(
                          "instant's fraction of a second (0-0.97 s in the example data)",
         "absent_variables": ",".join(absent),
     }
-    ds = build_sonde_dataset(time_utc, release_utc, data, attrs)
-    return check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
-                      allow_partial=allow_partial)
+    ds = mask_impossible(build_sonde_dataset(time_utc, release_utc, data, attrs), path)
+    ds = check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
+                    allow_partial=allow_partial)
+    return check_consistency(ds, path)
 
 
 # --------------------------------------------------------------------------- writer

@@ -39,6 +39,7 @@ import numpy as np
 import xarray as xr
 
 from .common import SondeFileError, build_sonde_dataset, check_fall, classify_sonde_type
+from .physical import check_consistency, mask_impossible
 
 __all__ = ["read_avaps_d", "D_COLUMNS", "find_release"]
 
@@ -340,6 +341,7 @@ def read_avaps_d(
         "format": (tags.get("FMT", [""])[0].split("  ")[0]).strip(),
     }
     attrs.update(attrs_extra)
-    ds = build_sonde_dataset(utc, release_utc, data, attrs)
-    return check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
-                      allow_partial=allow_partial)
+    ds = mask_impossible(build_sonde_dataset(utc, release_utc, data, attrs), path)
+    ds = check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
+                    allow_partial=allow_partial)
+    return check_consistency(ds, path)
