@@ -8,6 +8,7 @@ defaults:
 
 data: ???              # a file, a folder, a glob, or a list of them
 kind: qc               # what a folder gives: qc | avaps_d | both
+sonde_params: null     # D files carry no m, A, CD: e.g. {mass_kg: 0.32, chute_area_m2: 0.09, drag_coef: 0.61}
 baseline: aspen        # also replay with ASPEN's law and report both (null: do not)
 
 fall:                  # which samples are a free fall, and the sounding's grid

@@ -243,3 +243,21 @@ def test_per_sonde_drag_factors_are_recovered_by_lbfgs_on_jax_grad():
     dev_w = np.log(f.cd_scale * f.q / f.cd_scale)
     dev_t = np.log(tight.cd_scale * tight.q / tight.cd_scale)
     assert np.all(np.abs(dev_t) < np.abs(dev_w)) and np.all(np.sign(dev_t) == np.sign(dev_w))
+
+
+def test_app_replays_d_files_found_by_a_glob_of_folders_with_sonde_params(tmp_path):
+    """A glob that matches folders gives their files; D files (no m, A, CD inside) fly with
+    `sonde_params` and get the type those imply."""
+    from dropjax.apps.replay import run
+    from dropjax.io.synthetic import synthetic_sonde, write_avaps_d_like
+
+    for k in range(2):
+        d = tmp_path / f"flight{k}" / "Level_0"
+        d.mkdir(parents=True)
+        write_avaps_d_like(synthetic_sonde(z0=2500.0 + 300 * k), d / f"D20240813_17421{k}.1")
+    rep = run(_cfg(f"data={tmp_path}/flight*/Level_0", "kind=avaps_d",
+                   "sonde_params={mass_kg: 0.32, chute_area_m2: 0.09, drag_coef: 0.61}"),
+              tmp_path / "out")
+    assert rep["summary"]["n_sondes"] == 2 and not rep["rejected"]
+    assert {s["sonde_type"] for s in rep["sondes"]} == {"RD41"}
+    assert rep["summary"]["fall_time_abs_err_pct_median"] < 1.0

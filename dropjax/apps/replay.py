@@ -77,6 +77,10 @@ def settings(cfg) -> dict:
         law = fall.DragLaw.make(ck.number("drag_law.cd_scale", 1.0),
                                 ck.number("drag_law.beta", 0.0, positive=False),
                                 ck.number("drag_law.re_ref", fall.RE_REF))
+    sp = OmegaConf.to_container(cfg.sonde_params) if cfg.get("sonde_params") else None
+    if sp is not None:
+        for k in ("mass_kg", "chute_area_m2", "drag_coef"):
+            ck.number(f"sonde_params.{k}")
     ck.fail_if_any()
     if prec == "float64":
         import jax
@@ -84,7 +88,20 @@ def settings(cfg) -> dict:
         jax.config.update("jax_enable_x64", True)
     del ConfigError
     return {"fall": fs, "law": law, "model": model, "dt": dt, "save_dt": save_dt,
-            "margin": margin, "dtype": prec}
+            "margin": margin, "dtype": prec, "sonde_params": sp}
+
+
+def apply_sonde_params(datasets, sp: dict) -> None:
+    """Give files without fall-model settings (D files) the configured m, A, CD and the
+    sonde type they imply."""
+    from dropjax import io
+
+    for ds in datasets:
+        if not all(float(ds.attrs.get(x, float("nan"))) > 0 for x in sp):
+            ds.attrs.update({x: float(v) for x, v in sp.items()})
+            ds.attrs["sonde_params_source"] = "sonde_params setting"
+            ds.attrs["sonde_type"] = io.classify_sonde_type(float(sp["mass_kg"]),
+                                                            float(sp["chute_area_m2"]))
 
 
 def _law_name(cfg) -> str:
@@ -110,6 +127,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     t0 = time.perf_counter()
     batch_read = io.read_batch(_source(cfg.data), kind=str(cfg.kind), mixed="keep")
     rejected = [(e.path, e.reason, e.code) for e in batch_read.errors]
+    if st["sonde_params"] is not None:
+        apply_sonde_params(batch_read.sondes, st["sonde_params"])
     try:
         batch = build_batch(batch_read.sondes, model=st["model"], settings=st["fall"],
                             wind_w=str(cfg.wind_w), dt=st["dt"], save_dt=st["save_dt"],

@@ -55,8 +55,11 @@ def find_sonde_files(folder, kind: str = "qc") -> list[Path]:
 def _expand(source, kind: str) -> list[Path]:
     if isinstance(source, (str, Path)):
         s = str(source)
-        if any(c in s for c in "*?["):
-            return [Path(p) for p in sorted(_glob.glob(s, recursive=True))]
+        if any(c in s for c in "*?["):  # a glob; the folders it matches give their files
+            out: list[Path] = []
+            for p in sorted(_glob.glob(s, recursive=True)):
+                out += find_sonde_files(p, kind) if Path(p).is_dir() else [Path(p)]
+            return out
         p = Path(s)
         if p.is_dir():
             return find_sonde_files(p, kind)
