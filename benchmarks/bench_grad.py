@@ -11,7 +11,7 @@ warm-up call), the ratio loss+grad / forward, XLA's `memory_analysis()` of the c
 loss+gradient (temporary buffers: the residuals reverse mode keeps) and the growth of peak
 RSS during the gradient runs.
 
-The wind is a time-dependent field (`calibrate.gust_wind`, a log-law mean plus random
+The wind is a time-dependent field (`wind.gust_wind`, a log-law mean plus random
 gusts): in a steady wind nothing depends on the release time, so vmap computes ONE
 trajectory for all drops and the numbers would not scale with the ensemble. Falls of 80 s
 (161 samples at 2 Hz, 1,610 RK4 steps) from 600 m; the observations are the truth itself

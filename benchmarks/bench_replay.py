@@ -4,7 +4,7 @@
     python benchmarks/bench_replay.py --quick --json /tmp/replay.json         # < 20 s smoke run
 
 What is measured (one process, the same sondes, float64):
-- inputs: `--n-sondes` synthetic measured falls (`dropjax.loop.synthetic.synthetic_fall`, RD41
+- inputs: `--n-sondes` synthetic measured falls (`dropjax.io.synthetic.synthetic_fall`, RD41
   settings, each its own seed, warm offset and red vertical air motion), released between 13
   and 14.5 km, each with its own height-dependent wind (u, v: a shear plus a wave). They go
   through `dropjax.replay.build_batch(model="point", wind_w="aspen")`: the air (ln rho and
@@ -71,7 +71,7 @@ def parse(argv=None):
 def make_sondes(n: int, z0_range, seed: int):
     """`n` synthetic measured falls (readers' layout), each with its own release height, seed
     (hence warm offset and red vertical air motion) and height-dependent wind."""
-    from dropjax.loop.synthetic import synthetic_fall
+    from dropjax.io.synthetic import synthetic_fall
 
     rng = np.random.default_rng(seed)
     out = []
@@ -332,7 +332,7 @@ def main(argv=None):
         "config": dict(quick=args.quick, model="point", dtype="float64", wind_w="aspen",
                        drag_law=law.as_dict(), z0_range=list(args.z0), seed=args.seed,
                        repeats=args.repeats, numpy_repeats=args.numpy_repeats,
-                       inputs="dropjax.loop.synthetic.synthetic_fall('control'), RD41, "
+                       inputs="dropjax.io.synthetic.synthetic_fall('control'), RD41, "
                               "height-dependent u, v per sonde"),
         "machine": info,
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),

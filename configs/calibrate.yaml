@@ -5,48 +5,40 @@
 #   dropjax-calibrate target=mass_ratio data=files data.path='/data/*QC.nc'   # m/(CD A) of real sondes
 #   dropjax-calibrate target=sensitivity               # d(profile)/d(inertia), d(profile)/d(CD knots)
 #   dropjax-calibrate optimizer=adam data=files data.path=trajectories.nc
-# Groups live in configs/calibrate/ (target, data, optimizer). Targets set the model and the
-# experiment they need (under `sim`); the command line overrides any of it.
+# Groups live in configs/calibrate/ (target, data, optimizer); the experiment (`sim`) composes
+# dropjax-simulate's groups (model@sim.model=alternative, sonde@sim.sonde=RD41, ...). Targets
+# set the model and the experiment they need (under `sim`); the command line overrides any of it.
 defaults:
-  - _self_
+  # the experiment: dropjax-simulate's groups, composed under `sim`
+  - /model@sim.model: point      # the point model's CD: sim.model.cd (its truth: target.truth)
+  - /inertia@sim.inertia: I1
+  - /aero@sim.aero: smooth
+  - /wind@sim.wind: loglaw       # or sim.wind.kind=gusts (simconfig: log law + smooth gusts)
+  - /sonde@sim.sonde: paper
+  - /air@sim.air: constant
+  - _self_                       # after the sim groups (sim.model.cd below), before the targets
+  # the calibration's own groups (configs/calibrate/, found through hydra.searchpath below)
   - optimizer: lbfgs
   - data: synthetic
   - target: scalar
-# (the groups target, data and optimizer live in configs/calibrate/; the console script adds
-# that folder to Hydra's search path, since it is package data, not a package)
 
-# The experiment, with the keys of dropjax-simulate's config (dropjax.simconfig.build_simulation).
-# Extra: wind.kind = gusts (a log-law mean plus smooth random gusts, dropjax.calibrate.gust_wind)
-# and release.alpha0_spread_deg (initial tilts spread evenly over alpha0 +- spread, per drop).
+hydra:
+  searchpath:
+    - pkg://dropjax.configs.calibrate   # target, data, optimizer (a package: works from a wheel)
+
+# The rest of the experiment, with the keys of dropjax-simulate's config
+# (dropjax.simconfig.build_simulation). These repeat simulate.yaml's values where they agree
+# because dropjax-simulate keeps them in its root config, not in groups (nothing to compose);
+# the ensemble differs on purpose (20 drops within 190 s, 60 s each: a 600 m fall takes ~50 s).
+# release.alpha0_spread_deg: initial tilts spread evenly over alpha0 +- spread, per drop.
 sim:
   model:
-    name: point
-    cd: 0.61            # the point model's CD (fitted by target=scalar; its truth is target.true)
-  inertia:
-    case: I1
-    value: null
-  aero:
-    flow: smooth
-    interp: cubic
-    table: null
+    cd: ${sim.sonde.cd}  # the sonde preset's CD (model/*.yaml selects a root `sonde` node)
   ensemble:
     n_drops: 20
     duration: 60.0      # s; a 600 m fall takes ~50 s, so every sonde lands inside the window
     t_first: 0.0
     t_last: 190.0
-  wind:
-    kind: loglaw
-    ustar: 1.7
-    z0: 0.03
-  sonde:
-    mass: 0.35
-    area: 0.0676
-    half_length: 0.2045
-    diameter: 0.0686
-    height: 0.4089
-  air:
-    rho: 1.235
-    g: 9.8
   integrator:
     dt: 0.05
     save_dt: 0.5

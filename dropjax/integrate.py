@@ -5,7 +5,9 @@ scan over `n_save` saved samples, each an inner scan of `n_inner` RK4 steps of
 `dt` (0.05 s x 10 = 2 Hz by default). A sonde that reaches the ground is
 frozen by a mask (never a branch) and its landing time is interpolated within
 the step. `simulate_ensemble` is ONE jitted call, vmapped over release times;
-`simulate_batch` vmaps over whole sondes (parameters, air, wind, release, ground).
+`simulate_ensemble_per_drop` also vmaps over a per-drop `Release` (e.g. a different
+initial tilt per drop, `release.alpha0_spread_deg`); `simulate_batch` vmaps over whole
+sondes (parameters, air, wind, release, ground).
 
 Shapes and switches (`model`, `n_inner`, `n_save`) are static; every physical
 value (params, wind, dt, release height...) is a traced array, so changing a
@@ -131,6 +133,33 @@ def simulate_ensemble(model, params, wind, release_times, release: Release, dt, 
     one = lambda tr: simulate_drop(model, p, wind, tr, release, dt, n_inner, n_save,  # noqa: E731
                                    checkpoint=checkpoint)
     return jax.vmap(one)(release_times)
+
+
+def release_is_per_drop(release: Release) -> bool:
+    """True when any leaf of `release` is an array with a drop axis (not a scalar)."""
+    return any(jnp.ndim(x) > 0 for x in jax.tree_util.tree_leaves(release))
+
+
+@partial(jax.jit, static_argnames=("model", "n_inner", "n_save", "interp", "checkpoint"))
+def simulate_ensemble_per_drop(model, params, wind, release_times, release: Release, dt,
+                               n_inner: int, n_save: int, interp: str = "cubic",
+                               checkpoint: bool = False) -> Trajectory:
+    """All drops in one jitted call, each with its own release: `simulate_drop` vmapped over
+    (release time, release).
+
+    **Arguments:** as `simulate_ensemble`; every leaf of `release` is a scalar (shared) or
+    an (n_drops,) array (one value per drop, e.g. `alpha0`), broadcast to (n_drops,).
+
+    **Returns:** `Trajectory` with a leading (n_drops,) axis.
+    """
+    p = dataclasses.replace(params, aero=aero_mod.prepare(params.aero, interp))
+    n = release_times.shape[0]
+    rel = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,)), release)
+
+    def one(tr, r):
+        return simulate_drop(model, p, wind, tr, r, dt, n_inner, n_save, checkpoint=checkpoint)
+
+    return jax.vmap(one)(release_times, rel)
 
 
 @partial(jax.jit, static_argnames=("model", "n_inner", "n_save", "interp", "checkpoint"))

@@ -5,6 +5,12 @@ first) into the model, `SondeParams`, the wind, the release times and the
 static sizes, checking every physical value. A bad value raises `ConfigError`
 with one message naming each offending setting and its value; nothing is
 compiled or written before that. Config objects never enter jitted code.
+
+Besides dropjax-simulate's settings it knows `wind.kind = gusts` (`wind.gust_wind`: a
+log-law mean plus smooth random gusts, wind.ustar z0 sigma_u sigma_v sigma_w seed, covering
+the release times plus the fall) and `release.alpha0_spread_deg` (initial tilts spread evenly
+over alpha0_deg +- spread, one per drop: the release then holds (n_drops,) arrays, flown by
+`integrate.simulate_ensemble_per_drop`).
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from . import fall, models
 from . import wind as wind_mod
 from .integrate import Release
 
-WIND_KINDS = ("loglaw", "uniform", "shear", "gridded", "sounding")
+WIND_KINDS = ("loglaw", "uniform", "shear", "gridded", "sounding", "gusts")
 DRAG_LAWS = ("paper", "aspen", "fitted")
 PRECISIONS = ("float32", "float64")
 #: RK4's stability region reaches about 2.8 on the real and imaginary axes; we
@@ -127,6 +133,8 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
 
     `gridded_wind` supplies the field when `wind.kind` is 'gridded'.
     """
+    # Long on purpose: every setting is read and checked here, in one place and in order,
+    # so that one ConfigError names all bad values before anything is built or compiled.
     cfg = _plain(cfg)
     ck = Checker(cfg)
     model_name = ck.choice("model.name", models.MODELS)
@@ -145,9 +153,11 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     duration = ck.number("ensemble.duration", 80.0)
     z_rel = ck.number("release.z", 600.0)
     alpha0 = ck.number("release.alpha0_deg", 0.0, positive=False)
+    spread = ck.number("release.alpha0_spread_deg", 0.0, allow_zero=True)
     interp = ck.choice("aero.interp", aero_mod.INTERPOLATIONS, "cubic")
     flow = ck.choice("aero.flow", aero_mod.FLOWS, "smooth")
     wind_kind = ck.choice("wind.kind", WIND_KINDS, "loglaw")
+    gusts = _gust_settings(ck) if wind_kind == "gusts" else None
 
     case = _get(cfg, "inertia.case", "I1")
     inertia_value = _get(cfg, "inertia.value")
@@ -213,13 +223,15 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     n_save = int(math.floor(duration / save_dt)) + 1
 
     arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    if wind_kind == "gusts":
+        gridded_wind = _gust_field(ck, cfg, gusts, duration, z_rel, dtype)
     wind, t_range = _build_wind(ck, cfg, wind_kind, gridded_wind, arr)
     t_first = ck.number("ensemble.t_first", t_range[0] if math.isfinite(t_range[0]) else 0.0,
                         positive=False)
     default_last = t_range[1] - duration if math.isfinite(t_range[1]) else t_first + 3600.0
     t_last = _get(cfg, "ensemble.t_last")
     t_last = ck.number("ensemble.t_last", positive=False) if t_last is not None else default_last
-    if wind_kind == "gridded" and gridded_wind is not None:
+    if wind_kind in ("gridded", "gusts") and gridded_wind is not None:
         if t_first < t_range[0] or t_last + duration > t_range[1]:
             ck.errors.append(
                 f"ensemble release times [{t_first}, {t_last}] s plus ensemble.duration = "
@@ -242,6 +254,9 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
 
     n = int(n_drops)
     release_times = np.linspace(t_first, t_last, n) if n > 1 else np.array([t_first])
+    a0 = math.radians(alpha0)
+    if spread:  # one tilt per drop, evenly over alpha0 +- spread
+        a0 = np.radians(np.linspace(alpha0 - spread, alpha0 + spread, n) if n > 1 else [alpha0])
     params = models.SondeParams(mass=arr(mass), area=arr(area), air=air, g=arr(g), cd=arr(cd),
                                 inertia=arr(inertia), half_length=arr(half_length), aero=table,
                                 drag=drag)
@@ -254,7 +269,7 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     return Simulation(model=models.get_model(model_name), params=params, wind=wind,
                       release_times=arr(release_times),
                       release=Release(z=arr(z_rel), vz_offset=arr(vz_off),
-                                      alpha0=arr(math.radians(alpha0))),
+                                      alpha0=arr(a0)),
                       dt=arr(dt), n_inner=n_inner, n_save=n_save, interp=interp, dtype=dtype,
                       meta=meta)
 
@@ -381,13 +396,34 @@ def _build_wind(ck: Checker, cfg: dict, kind: str, gridded, arr):
             return None, inf
         wz = _get(cfg, "wind.dz", 10.0)
         return profile_wind(ds, FallSettings(dz=float(wz)), w=w, dtype=arr(0.0).dtype), inf
-    if kind == "gridded":
+    if kind in ("gridded", "gusts"):
         if gridded is None:
             ck.errors.append("wind.kind = 'gridded': no wind field was given")
             return None, inf
         g = jax_tree_cast(gridded, arr)
         return g, g.time_range
     return None, inf
+
+
+def _gust_settings(ck: Checker) -> dict:
+    """The settings of `wind.kind = gusts` (`wind.gust_wind`'s), checked with the others."""
+    out = {k: ck.number(f"wind.{k}", d, allow_zero=True) for k, d in
+           (("ustar", 1.7), ("z0", 0.03), ("sigma_u", 3.0), ("sigma_v", 2.0), ("sigma_w", 1.5))}
+    out["seed"] = ck.number("wind.seed", 0, allow_zero=True)
+    return out
+
+
+def _gust_field(ck: Checker, cfg: dict, settings: dict, duration: float, z_rel: float, dtype):
+    """`wind.gust_wind` from t = 0 to the last release plus the fall (+10 s), up to the
+    release height (whole 5 m levels)."""
+    t_last = _get(cfg, "ensemble.t_last")
+    t_hi = (ck.number("ensemble.t_last", positive=False) if t_last is not None else
+            ck.number("ensemble.t_first", 0.0, positive=False) + 3600.0) + duration
+    if not math.isfinite(t_hi):
+        return None  # the error is recorded
+    kw = {k: v for k, v in settings.items() if k != "seed"}
+    return wind_mod.gust_wind(t_end=math.ceil(t_hi + 10.0), z_top=5.0 * math.ceil(z_rel / 5.0),
+                              seed=int(settings["seed"]), dtype=jnp.dtype(dtype), **kw)
 
 
 def jax_tree_cast(tree, arr):

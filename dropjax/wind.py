@@ -12,6 +12,8 @@ along the mean wind), v (north) and w (up), m/s.
 - `LogLawWind`: u = u*/kappa ln(z / z0), neutral log law (0 below z0).
 - `ProfileWind`: u, v, w against height only, on a regular grid, linear in height (a
   measured sounding: `dropjax.sounding.profile_wind`); held at the end values outside it.
+- `gust_wind`: a log-law mean plus smooth random gusts on a `GriddedWind` (a deterministic,
+  differentiable test field for a wide range of angles of attack; `wind.kind = gusts`).
 - `GriddedWind`: a field on a regular (time, height) grid, nt x nz x 3,
   bilinear in (t, z) (stored height-major for a fast lookup). Outside the grid it is
   held at the nearest edge (so below the lowest level, e.g. under 5 m, the sonde sees the
@@ -214,3 +216,42 @@ def gridded_from_dataset(ds, dtype=None) -> GriddedWind:
     arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     return GriddedWind.from_height_major(arr(field), t0=arr(t[0]), dt=arr(t[1] - t[0]),
                                          z0=arr(z[0]), dz=arr(z[1] - z[0]))
+
+
+def gust_wind(ustar: float = 1.7, z0: float = 0.03, sigma_u: float = 3.0, sigma_v: float = 2.0,
+              sigma_w: float = 1.5, t_end: float = 600.0, z_top: float = 600.0, seed: int = 0,
+              n_modes: int = 48, period_range=(2.0, 60.0), wavelength_range=(30.0, 600.0),
+              dt: float = 0.1, dz: float = 5.0, dtype=None) -> GriddedWind:
+    """A log-law mean wind plus smooth random gusts on a (time, height) grid.
+
+    Each component is a sum of `n_modes` travelling cosines with random periods
+    (log-uniform in `period_range`, s), vertical wavelengths (`wavelength_range`, m)
+    and phases, amplitudes falling as period^(1/3) (a -5/3-like spectrum), scaled to
+    the std `sigma_u`, `sigma_v`, `sigma_w` (m/s). Not a turbulence model (that is
+    `dropjax.windfield`): a deterministic, differentiable test field that makes the
+    relative wind, and so the angle of attack, vary.
+
+    **Returns:** `GriddedWind` from t = 0 to `t_end` s, z = 0 to `z_top` m.
+    """
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, t_end + 0.5 * dt, dt)
+    z = np.arange(0.0, z_top + 0.5 * dz, dz)
+    tt, zz = np.meshgrid(t, z, indexing="ij")
+    u_mean = ustar / KARMAN * np.log(np.maximum(zz, z0) / z0)
+    comps = []
+    for sig in (sigma_u, sigma_v, sigma_w):
+        per = np.exp(rng.uniform(np.log(period_range[0]), np.log(period_range[1]), n_modes))
+        lam = np.exp(rng.uniform(np.log(wavelength_range[0]), np.log(wavelength_range[1]), n_modes))
+        amp = per ** (1.0 / 3.0)
+        ph = rng.uniform(0, 2 * np.pi, n_modes)
+        sgn = rng.choice([-1.0, 1.0], n_modes)
+        field = np.zeros_like(tt)
+        for a, p, l_, f, s in zip(amp, per, lam, ph, sgn, strict=True):
+            field += a * np.cos(2 * np.pi * (tt / p + s * zz / l_) + f)
+        field *= sig / max(field.std(), 1e-12)
+        comps.append(field)
+    uvw = np.stack([u_mean + comps[0], comps[1], comps[2]], -1)
+    arr = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+    return GriddedWind(uvw=arr(uvw), t0=arr(0.0), dt=arr(dt), z0=arr(0.0), dz=arr(dz))

@@ -100,7 +100,7 @@ def main(argv=None):
     # Fig. 10 (and the field's spectra and coherence) for the field the runs used
     from hydra.utils import instantiate
 
-    from dropjax.apps.simulate import default_cache_dir
+    from dropjax.windfield import default_cache_dir
     from dropjax.windfield import plots as fplots
 
     c0 = _cfg(runs["alternative_I1"])

@@ -174,7 +174,7 @@ def test_the_simulator_flies_a_measured_file_from_its_own_release(tmp_path):
     from hydra import compose, initialize_config_module
 
     from dropjax import io
-    from dropjax.loop.synthetic import synthetic_fall
+    from dropjax.io.synthetic import synthetic_fall
     from dropjax.simconfig import build_simulation
     from dropjax.sounding import measured_fall
 

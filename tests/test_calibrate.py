@@ -268,6 +268,30 @@ def test_inertia_jvp_equals_small_finite_difference(gusts_short):
     assert np.abs(jac - fd).max() < 1e-3 * np.abs(fd).max()
 
 
+def test_simconfig_knows_the_gusts_wind_and_the_tilt_spread():
+    """wind.kind = gusts and release.alpha0_spread_deg are simconfig settings (checked with
+    the others); a per-drop release flies through integrate.simulate_ensemble_per_drop."""
+    from dropjax import integrate
+
+    cfg = {"model": {"name": "alternative"}, "integrator": {"precision": "float64"},
+           "ensemble": {"n_drops": 3, "duration": 12.0, "t_first": 0.0, "t_last": 30.0},
+           "release": {"z": 100.0, "alpha0_deg": 5.0, "alpha0_spread_deg": 10.0},
+           "wind": {"kind": "gusts", "seed": 1}}
+    sim = simconfig.build_simulation(cfg)
+    np.testing.assert_allclose(np.degrees(np.asarray(sim.release.alpha0)), [-5.0, 5.0, 15.0])
+    assert sim.meta["wind"] == "gusts" and float(sim.wind.time_range[1]) >= 30.0 + 12.0
+    assert integrate.release_is_per_drop(sim.release)
+    tr = cal.simulate(sim.model, sim.params, sim.wind, sim.release_times, sim.release, sim.dt,
+                      sim.n_inner, sim.n_save)
+    assert tr.y.shape[0] == 3 and np.all(np.isfinite(np.asarray(tr.y)))
+    bad = dict(cfg, wind={"kind": "gusts", "sigma_u": -1.0},
+               release={"z": 100.0, "alpha0_spread_deg": -2.0})
+    with pytest.raises(simconfig.ConfigError) as err:
+        simconfig.build_simulation(bad)
+    assert "wind.sigma_u = -1.0" in str(err.value)
+    assert "release.alpha0_spread_deg = -2.0" in str(err.value)
+
+
 # --------------------------------------------------------------------------- the app
 def _calibrate(tmp_path, *overrides, timeout=300):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -341,17 +365,23 @@ def test_app_sensitivity_small(tmp_path):
     assert len(out["d_profile_d_cd_knots"]["rms_per_knot"]) == 31
 
 
-def test_console_script_puts_the_search_path_among_the_overrides():
-    from dropjax.apps.calibrate import _with_searchpath
+def test_console_script_finds_its_groups_from_another_directory(tmp_path):
+    """The groups target, data and optimizer come through `hydra.searchpath` in
+    configs/calibrate.yaml (pkg://dropjax.configs.calibrate), the experiment's from
+    dropjax-simulate's groups: composed from a directory that holds no configs."""
+    import yaml
 
-    def where(argv):
-        out = _with_searchpath(["prog", *argv])
-        return [i for i, a in enumerate(out) if a.startswith("hydra.searchpath=")], out
-
-    assert where([])[0] == [1]
-    assert where(["--cfg", "job", "target=table"])[0] == [3]      # joins the override run
-    assert where(["-m", "target=scalar", "optimizer=lbfgs,adam"])[0] == [2]
-    assert where(["--info", "searchpath"])[0] == [1]
-    path = where([])[1][1].split("file://")[1].rstrip("']")
-    assert (Path(path) / "target" / "scalar.yaml").is_file()
-    assert where(["hydra.searchpath=[x]"])[1] == ["prog", "hydra.searchpath=[x]"]
+    script = Path(sys.executable).parent / "dropjax-calibrate"
+    cmd = [str(script)] if script.is_file() else [sys.executable, "-m", "dropjax.apps.calibrate"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    run = lambda *a: subprocess.run([*cmd, *a], cwd=tmp_path, env=env,  # noqa: E731
+                                    capture_output=True, text=True, timeout=120)
+    r = run("target=table", "optimizer=adam", "sonde@sim.sonde=RD41", "--cfg", "job")
+    assert r.returncode == 0, r.stderr[-2000:]
+    cfg = yaml.safe_load(r.stdout)
+    assert cfg["target"]["kind"] == "table" and cfg["optimizer"]["name"] == "adam"
+    assert cfg["data"]["kind"] == "synthetic" and cfg["sim"]["model"]["name"] == "alternative"
+    assert cfg["sim"]["wind"]["kind"] == "gusts" and cfg["sim"]["air"]["kind"] == "constant"
+    assert cfg["sim"]["sonde"]["preset"] == "RD41"
+    r = run("--info", "searchpath")
+    assert r.returncode == 0 and "pkg://dropjax.configs.calibrate" in r.stdout

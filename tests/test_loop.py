@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from dropjax.io.synthetic import synthetic_fall, true_w, write_synthetic_set
 from dropjax.loop import (
     CriterionSettings,
     EffectSettings,
@@ -17,10 +18,8 @@ from dropjax.loop import (
     sutherland_mu,
     write_report_atomic,
 )
-from dropjax.loop.effects import EFFECTS, Model, predict
+from dropjax.loop.effects import EFFECTS, Model, fit_noise, noise_innovations, predict
 from dropjax.loop.features import smoothed_derivative
-from dropjax.loop.fit import fit_noise, noise_innovations
-from dropjax.loop.synthetic import synthetic_fall, true_w, write_synthetic_set
 
 N_FIT, N_HOLD = 8, 4
 SETTINGS = LoopSettings(criterion=CriterionSettings(folds=3))

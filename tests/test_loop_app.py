@@ -11,8 +11,8 @@ import pytest
 import xarray as xr
 
 from dropjax.io import write_aspen_qc_like
+from dropjax.io.synthetic import synthetic_fall, write_synthetic_set
 from dropjax.loop import CriterionSettings, LoopError, LoopSettings, run_loop, write_report_atomic
-from dropjax.loop.synthetic import synthetic_fall, write_synthetic_set
 
 SETTINGS = LoopSettings(criterion=CriterionSettings(folds=3))
 
@@ -100,13 +100,13 @@ def test_all_rejected_batch_raises_a_clear_loop_error(sets):
 
 def test_report_is_written_atomically(tmp_path, monkeypatch):
     path = write_report_atomic({"a": 1}, tmp_path / "loop_report.json")
-    from dropjax.loop import core
+    from dropjax.loop import report
 
     def broken_dump(obj, fh, **kw):
         fh.write('{"half": ')
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(core.json, "dump", broken_dump)
+    monkeypatch.setattr(report.json, "dump", broken_dump)
     with pytest.raises(RuntimeError):
         write_report_atomic({"b": 2}, path)
     assert json.loads(path.read_text()) == {"a": 1}  # the old report, whole

@@ -9,7 +9,7 @@ import xarray as xr
 from hydra import compose, initialize_config_module
 
 from dropjax import fall, integrate, io
-from dropjax.loop.synthetic import synthetic_fall
+from dropjax.io.synthetic import synthetic_fall
 from dropjax.replay import build_batch, compare, fit_drag_law, fly, measured_profiles
 from dropjax.replay import replay_loss
 from dropjax.sounding import FallSettings

@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_module
 from dropjax import fall, io
 from dropjax.atmosphere import R_DRY_ASPEN_QC, rho_dry
 from dropjax.io.synthetic import synthetic_sonde
-from dropjax.loop.synthetic import synthetic_fall
+from dropjax.io.synthetic import synthetic_fall
 from dropjax.retrieve import (RetrievalError, RetrieveSettings, derivative_noise_gain,
                               retrieve_sonde, smooth_and_derivative)
 

@@ -5,11 +5,13 @@
 
 Writes `loop_report.json` (atomically, last) and the figures into the Hydra run directory.
 Bad files are listed in the report with their reasons; a batch without two usable sondes, or
-a bad setting, stops with one message and exit status 2, before anything is written.
+a bad setting, stops with one message and exit status 2, before anything is written. Every
+setting is checked (`dropjax.simconfig.Checker`) before any work.
 """
 from __future__ import annotations
 
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -18,46 +20,68 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger("dropjax.loop")
 
+KINDS = ("qc", "avaps_d", "both")
+MIXED = ("reject", "keep")
+
 
 def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
-    """Validated :class:`dropjax.loop.LoopSettings` from the Hydra config."""
-    from dropjax.loop import (
-        CriterionSettings,
-        EffectSettings,
-        FeatureSettings,
-        LoopError,
-        LoopSettings,
-    )
+    """Validated :class:`dropjax.loop.LoopSettings` from the Hydra config.
 
+    **Arguments:** `cfg`: the app's config (a DictConfig or a plain dict).
+
+    **Returns:** the settings. Raises `dropjax.simconfig.ConfigError` listing every bad
+    setting (named with its value): data missing, numbers that are not numbers, unknown
+    choices, and the loop's own rules (``LoopSettings.problems``).
+    """
+    from dropjax.loop import CriterionSettings, EffectSettings, FeatureSettings, LoopSettings
+    from dropjax.simconfig import Checker
+
+    plain = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else cfg
+    ck = Checker(plain)
+    if plain.get("data") in (None, "???"):
+        ck.errors.append("data is required: data='<file | folder | glob>'")
+    ck.choice("kind", KINDS)
+    ck.choice("mixed", MIXED)
+
+    def num(key):  # signs and ranges are the loop's own rules (LoopSettings.problems)
+        return ck.number(key, positive=False)
+
+    def whole(key, default: int):
+        x = num(key)
+        return int(x) if math.isfinite(x) else default  # NaN: refused by the Checker already
+
+    band = plain.get("effects", {}).get("pendulum_band_hz")
     try:
-        s = cfg.samples
-        feats = FeatureSettings(
-            t_min_s=float(s.t_min_s), skip_record_start_s=float(s.skip_record_start_s),
-            min_fall_speed=float(s.min_fall_speed), accel_window_s=float(s.accel_window_s),
-            block_s=float(s.block_s), r_dry=float(cfg.baseline.r_dry),
-            rho_constant=float(cfg.baseline.rho_constant), min_samples=int(s.min_samples),
-            thin=int(s.thin))
-        e = cfg.effects
-        band = tuple(float(x) for x in e.pendulum_band_hz)
-        effs = EffectSettings(g=float(cfg.baseline.g), layer_m=float(e.layer_m),
-                              re_ref=float(e.re_ref), w_ridge=float(e.w_ridge),
-                              transient_tau_max_s=float(e.transient_tau_max_s),
-                              pendulum_band_hz=band, pendulum_window_s=float(e.pendulum_window_s))
-        c = cfg.criterion
-        crit = CriterionSettings(folds=int(c.folds), z=float(c.z),
-                                 min_rel_gain=float(c.min_rel_gain), one_se=bool(c.one_se),
-                                 seed=int(c.seed), max_steps=int(c.max_steps))
-        cands = tuple(str(x) for x in cfg.candidates)
-    except (TypeError, ValueError) as err:
-        raise LoopError(f"bad setting: {err}") from None
+        band = tuple(float(x) for x in band)
+        if len(band) != 2:
+            raise ValueError
+    except (TypeError, ValueError):
+        ck.errors.append(f"effects.pendulum_band_hz = {band!r}: must be [low, high] in Hz")
+        band = EffectSettings().pendulum_band_hz
+    feats = FeatureSettings(
+        t_min_s=num("samples.t_min_s"), skip_record_start_s=num("samples.skip_record_start_s"),
+        min_fall_speed=num("samples.min_fall_speed"),
+        accel_window_s=num("samples.accel_window_s"), block_s=num("samples.block_s"),
+        r_dry=num("baseline.r_dry"), rho_constant=num("baseline.rho_constant"),
+        min_samples=whole("samples.min_samples", FeatureSettings.min_samples),
+        thin=whole("samples.thin", FeatureSettings.thin))
+    effs = EffectSettings(g=num("baseline.g"), layer_m=num("effects.layer_m"),
+                          re_ref=num("effects.re_ref"), w_ridge=num("effects.w_ridge"),
+                          transient_tau_max_s=num("effects.transient_tau_max_s"),
+                          pendulum_band_hz=band,
+                          pendulum_window_s=num("effects.pendulum_window_s"))
+    dc = CriterionSettings
+    crit = CriterionSettings(folds=whole("criterion.folds", dc.folds), z=num("criterion.z"),
+                             min_rel_gain=num("criterion.min_rel_gain"),
+                             one_se=bool(plain.get("criterion", {}).get("one_se")),
+                             seed=whole("criterion.seed", dc.seed),
+                             max_steps=whole("criterion.max_steps", dc.max_steps))
     st = LoopSettings(features=feats, effects=effs, criterion=crit,
-                      base_density=str(cfg.baseline.density), candidates=cands,
-                      horizontal=bool(cfg.horizontal))
-    st.validate()
-    if str(cfg.kind) not in ("qc", "avaps_d", "both"):
-        raise LoopError(f"kind = {cfg.kind!r}: choose qc, avaps_d or both")
-    if str(cfg.mixed) not in ("reject", "keep"):
-        raise LoopError(f"mixed = {cfg.mixed!r}: choose reject or keep")
+                      base_density=str(plain.get("baseline", {}).get("density")),
+                      candidates=tuple(str(x) for x in (plain.get("candidates") or ())),
+                      horizontal=bool(plain.get("horizontal")))
+    ck.errors += st.problems()
+    ck.fail_if_any()
     return st
 
 
@@ -70,12 +94,14 @@ def _source(x):
 
 
 def run(cfg: DictConfig, out_dir: Path) -> dict:
-    """The app's work; returns the report. Raises LoopError for bad input or settings."""
-    from dropjax.loop import LoopError, make_figures, run_loop, write_report_atomic
+    """The app's work; returns the report. Raises `dropjax.simconfig.ConfigError` (a
+    `dropjax.loop.LoopError` for the data) for bad input or settings, before anything is
+    written."""
+    from dropjax.loop import make_figures, run_loop, write_report_atomic
+    from dropjax.simconfig import check_writable
 
-    if OmegaConf.is_missing(cfg, "data"):
-        raise LoopError("data is required: data='<file | folder | glob>'")
     st = settings_from_config(cfg)
+    check_writable(out_dir)
     sonde_params = (OmegaConf.to_container(cfg.sonde_params)
                     if cfg.sonde_params is not None else None)
     result = run_loop(_source(cfg.data), _source(cfg.holdout), st, kind=str(cfg.kind),
@@ -97,12 +123,12 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
-    from dropjax.loop import LoopError
+    from dropjax.simconfig import ConfigError
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         report = run(cfg, out_dir)
-    except LoopError as err:
+    except ConfigError as err:
         log.error("%s", err)
         print(f"dropjax-loop: {err}", file=sys.stderr)
         sys.exit(2)

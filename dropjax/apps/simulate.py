@@ -44,14 +44,6 @@ class _Timer(dict):
         return _T()
 
 
-def default_cache_dir() -> Path:
-    """`$DROPJAX_CACHE_DIR`, else `$XDG_CACHE_HOME/dropjax`, else `~/.cache/dropjax`."""
-    if os.environ.get("DROPJAX_CACHE_DIR"):
-        return Path(os.environ["DROPJAX_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "dropjax"
-
-
 def check_pipeline_options(cfg) -> None:
     """Retrieval options that the run cannot serve, refused before any expensive work."""
     from dropjax import retrieval as ret
@@ -141,7 +133,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     field_ds = grid = None
     if gridded:
         from dropjax.wind import gridded_from_dataset
-        from dropjax.windfield import load_or_generate
+        from dropjax.windfield import default_cache_dir, load_or_generate
 
         cache = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir()
         with timing("field_s"):

@@ -1,21 +1,149 @@
-"""A synthetic sonde in the common layout (for tests and closed-loop checks).
+"""Synthetic sondes in the common layout, for tests and closed-loop checks (one generator).
 
-:func:`synthetic_sonde` makes a steady point-model fall through the ISA atmosphere; write it
-with :func:`dropjax.io.write_aspen_qc_like` to get an ASPEN-QC-like file.
+* :func:`synthetic_sonde`: a steady point-model fall through the ISA atmosphere (optional
+  constant vertical air motion ``w_air`` and ``fall_speed_factor``);
+* :func:`synthetic_fall`: a fall through a tropical-like atmosphere with a red (AR(1))
+  vertical air motion, different in every sonde, and ONE hidden effect of the loop's
+  candidates (the table below); :func:`write_synthetic_set` writes a set of them as
+  ASPEN-QC-like files;
+* :func:`write_avaps_d_like`: a sonde as an AVAPS D text file;
+* the building blocks :func:`ar1_series` (a red series from a seeded generator) and
+  :func:`euler_fall` (the explicit fall z_{i+1} = z_i + dt vz_i to the surface).
+
+Hidden effects of :func:`synthetic_fall` (ASPEN's RD41 settings in the attributes: 320 g,
+900 cm^2, CD 0.61; sampled at 2 Hz):
+
+==========================  =============================================================
+``None`` / ``"control"``    nothing: the sonde falls at ASPEN's dry-density terminal speed
+``drag_scale``              m/(CD A) times ``c`` (default 1.05)
+``drag_vs_reynolds``        CD = 0.61 (Re / re_ref)^beta (default beta 0.25, re_ref 1.5e5)
+``humidity``                the terminal speed of the moist density
+``vertical_air_motion``     a shared w(z) (default 0.5 sin(2 pi z / 4000 m))
+``vertical_acceleration``   dynamics: released at rest, integrated with the point model
+                            (m dv/dt = D - m g), so the sonde is not at its terminal speed
+``release_transient``       falls faster by ``A exp(-t / tau)`` (default 4 m/s, 8 s)
+``pendulum``                ``A sin(2 pi t / P + phase)`` in vz (default 0.4 m/s, 2.5 s)
+``gps_noise``               white noise on the measured vz (default 0.3 m/s)
+``sonde_drag_scatter``      a fall-speed factor per sonde, N(1, 0.04)
+``air_density``             nothing extra: the falls follow the data's density; fit them
+                            with a baseline that does not (``base_density='isa'``)
+==========================  =============================================================
 """
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 from .. import fall
-from ..atmosphere import rho_dry, standard_atmosphere
-from ..constants import G, SONDES
+from ..atmosphere import (
+    R_DRY_ASPEN_QC,
+    rho_dry,
+    rho_moist,
+    standard_atmosphere,
+    sutherland_mu,
+)
+from ..constants import SONDES, G
 from .common import build_sonde_dataset
 
-__all__ = ["synthetic_sonde", "point_model_fall_speed", "write_avaps_d_like"]
+__all__ = [
+    "HIDDEN_EFFECTS",
+    "ar1_series",
+    "euler_fall",
+    "point_model_fall_speed",
+    "synthetic_atmosphere",
+    "synthetic_fall",
+    "synthetic_sonde",
+    "true_w",
+    "write_avaps_d_like",
+    "write_synthetic_set",
+]
+
+HIDDEN_EFFECTS = ("control", "drag_scale", "drag_vs_reynolds", "humidity",
+                  "vertical_air_motion", "vertical_acceleration", "release_transient",
+                  "pendulum", "gps_noise", "sonde_drag_scatter", "air_density")
+
+_DEFAULTS = {
+    "drag_scale": {"c": 1.05},
+    "drag_vs_reynolds": {"beta": 0.25, "re_ref": 1.5e5},
+    "vertical_air_motion": {"amplitude": 0.5, "wavelength_m": 4000.0},
+    "release_transient": {"A": 4.0, "tau_s": 8.0},
+    "pendulum": {"A": 0.4, "period_s": 2.5},
+    "gps_noise": {"sigma": 0.3},
+    "sonde_drag_scatter": {"sd": 0.04},
+}
+R_SYN = R_DRY_ASPEN_QC  # 287.0: the synthetic dry density's gas constant (the loop's default)
+M_PER_DEG = 111_195.0   # metres per degree of latitude (the drift of the synthetic tracks)
 
 
+# --------------------------------------------------------------------------- building blocks
+def ar1_series(rng: np.random.Generator, n: int, sd: float, tau_s: float, dt: float,
+               start: float | None = None) -> np.ndarray:
+    """A red (AR(1)) series x_i = phi x_{i-1} + e_i, phi = exp(-dt / tau_s), stationary
+    standard deviation ``sd``.
+
+    **Arguments:**
+
+    - `rng`: the generator (its draws: with `start=None`, x_0 ~ N(0, sd) and then `n`
+      innovations of which the first is unused; with a `start` value, `n - 1` innovations).
+    - `n`: length; `sd`: standard deviation (m/s); `tau_s`, `dt`: time scale and step (s).
+    - `start`: x_0 (default: drawn from the stationary distribution).
+
+    **Returns:** the series, shape `(n,)`. With `start=0.0` it is the recursion
+    `w = a w + sqrt(1 - a^2) sd rng.standard_normal()` drawn once per step.
+    """
+    phi = np.exp(-dt / tau_s)
+    scale = sd * np.sqrt(1.0 - phi * phi)
+    x = np.empty(n)
+    if start is None:
+        x[0] = rng.normal(0.0, sd)
+        innov = rng.normal(0.0, scale, n)
+    else:
+        x[0] = start
+        innov = np.concatenate([[0.0], rng.normal(0.0, scale, max(n - 1, 0))])
+    for i in range(1, n):
+        x[i] = phi * x[i - 1] + innov[i]
+    return x
+
+
+def euler_fall(z0: float, dt: float, vz_at, n_max: int | None = None):
+    """The explicit fall z_{i+1} = z_i + dt vz_i from `z0` to the surface.
+
+    **Arguments:** `z0` (m), `dt` (s), `vz_at(z, i)` (the vertical velocity at height `z`,
+    step `i`; m/s, negative down), `n_max` (at most `n_max - 1` samples; default no limit).
+
+    **Returns:** `(z, vz)`: the heights above the surface and the velocities used there.
+    """
+    zs, vzs = [z0], []
+    z = z0
+    while z > 0.0 and (n_max is None or len(vzs) < n_max - 1):
+        vz = vz_at(z, len(vzs))
+        vzs.append(vz)
+        z = z + dt * vz
+        zs.append(z)
+    return np.asarray(zs[:len(vzs)]), np.asarray(vzs)
+
+
+def _drifting_sonde(t, dt, z, p, T, rh, vz, w_aspen, u, v, lat0, lon0, launch_time, attrs):
+    """The dataset of a sonde carried by a constant wind (u, v) from (lat0, lon0)."""
+    n = t.size
+    lat = lat0 + np.cumsum(np.full(n, v * dt)) / M_PER_DEG
+    lon = lon0 + np.cumsum(np.full(n, u * dt)) / (M_PER_DEG * np.cos(np.deg2rad(lat0)))
+    release = np.datetime64(launch_time, "ns")
+    time_utc = release + (t * 1e9).round().astype("timedelta64[ns]")
+    data = {"z": z, "z_geopotential": z, "p": p, "T": T, "rh": rh, "u": np.full(n, u),
+            "v": np.full(n, v), "vz": vz, "w_aspen": w_aspen, "lat": lat, "lon": lon}
+    return build_sonde_dataset(time_utc, release, data, attrs)
+
+
+def _attrs(sonde_id, mass_kg, chute_area_m2, drag_coef, comment) -> dict:
+    return {"sonde_id": sonde_id, "source_file": "", "file_kind": "synthetic",
+            "mass_kg": mass_kg, "chute_area_m2": chute_area_m2, "drag_coef": drag_coef,
+            "SondeModel": "RSS421", "aspen_comment": comment}
+
+
+# --------------------------------------------------------------------------- steady ISA fall
 def point_model_fall_speed(rho, mass_kg: float, chute_area_m2: float, drag_coef: float,
                            g: float = G):
     """Terminal fall speed of ASPEN's constant-CD point model, sqrt(2 m g / (rho CD A)):
@@ -44,40 +172,172 @@ def synthetic_sonde(
     density), times ``fall_speed_factor``, plus a constant vertical air motion ``w_air``;
     constant wind (u, v) carries the sonde. ``w_aspen`` is what ASPEN would retrieve from it:
     vz + V_t(rho_dry) (= w_air when ``fall_speed_factor`` is 1)."""
-    zs = [z0]
-    while zs[-1] > 0.0:
-        p, T = standard_atmosphere(zs[-1])
-        vt = point_model_fall_speed(rho_dry(p, T), mass_kg, chute_area_m2, drag_coef)
-        zs.append(zs[-1] + dt * (w_air - fall_speed_factor * vt))
-    z = np.asarray(zs[:-1], dtype=np.float64)
+    def vt(z):
+        p, T = standard_atmosphere(z)
+        return point_model_fall_speed(rho_dry(p, T), mass_kg, chute_area_m2, drag_coef)
+
+    z, _ = euler_fall(z0, dt, lambda z, i: w_air - fall_speed_factor * vt(z))
+    z = np.asarray(z, dtype=np.float64)
     n = z.size
-    t = np.arange(n) * dt
     p, T = standard_atmosphere(z)
-    vt = point_model_fall_speed(rho_dry(p, T), mass_kg, chute_area_m2, drag_coef)
-    vz = w_air - fall_speed_factor * vt
-    m_per_deg = 111_195.0
-    lat = lat0 + np.cumsum(np.full(n, v * dt)) / m_per_deg
-    lon = lon0 + np.cumsum(np.full(n, u * dt)) / (m_per_deg * np.cos(np.deg2rad(lat0)))
-    release = np.datetime64(launch_time, "ns")
-    time_utc = release + (t * 1e9).round().astype("timedelta64[ns]")
-    data = {
-        "z": z, "z_geopotential": z, "p": p, "T": T, "rh": np.full(n, rh),
-        "u": np.full(n, u), "v": np.full(n, v), "vz": vz, "w_aspen": vz + vt,
-        "lat": lat, "lon": lon,
-    }
-    attrs = {
-        "sonde_id": sonde_id, "source_file": "", "file_kind": "synthetic",
-        "mass_kg": mass_kg, "chute_area_m2": chute_area_m2, "drag_coef": drag_coef,
-        "SondeModel": "RSS421", "aspen_comment": "synthetic",
-    }
-    return build_sonde_dataset(time_utc, release, data, attrs)
+    v_t = vt(z)
+    vz = w_air - fall_speed_factor * v_t
+    return _drifting_sonde(np.arange(n) * dt, dt, z, p, T, np.full(n, rh), vz, vz + v_t, u, v,
+                           lat0, lon0, launch_time,
+                           _attrs(sonde_id, mass_kg, chute_area_m2, drag_coef, "synthetic"))
 
 
+# --------------------------------------------------------------------------- one hidden effect
+def true_w(z, effect=None, params=None):
+    """The hidden shared vertical air motion w(z) (zero unless ``vertical_air_motion``)."""
+    z = np.asarray(z, float)
+    if effect != "vertical_air_motion":
+        return np.zeros_like(z)
+    p = {**_DEFAULTS["vertical_air_motion"], **(params or {})}
+    return p["amplitude"] * np.sin(2.0 * np.pi * z / p["wavelength_m"])
+
+
+def synthetic_atmosphere(dT0: float = 12.0, rh0: float = 0.85, z_max: float = 20000.0,
+                         dz: float = 10.0):
+    """Heights (m) and p (Pa), T (K), rh (0-1) on a grid: ISA T + ``dT0`` fading linearly to 0
+    at 16 km, hydrostatic dry pressure from 1010 hPa, RH ``rh0`` exp(-z / 4 km) + 0.05."""
+    z = np.arange(0.0, z_max + dz, dz)
+    _, t_isa = standard_atmosphere(z)
+    T = t_isa + dT0 * np.clip(1.0 - z / 16000.0, 0.0, 1.0)
+    lnp = np.log(101000.0) - np.concatenate(
+        [[0.0], np.cumsum(G / (R_SYN * 0.5 * (T[1:] + T[:-1])) * dz)])
+    rh = np.clip(rh0 * np.exp(-z / 4000.0) + 0.05, 0.0, 1.0)
+    return z, np.exp(lnp), T, rh
+
+
+def _terminal(z, atm, effect, prm, mass, area, cd, q=1.0):
+    zg, pg, Tg, rhg = atm
+    p, T, rh = np.interp(z, zg, pg), np.interp(z, zg, Tg), np.interp(z, zg, rhg)
+    rho = rho_moist(p, T, rh) if effect == "humidity" else rho_dry(p, T, R_SYN)
+    if effect == "drag_vs_reynolds":
+        law = fall.DragLaw(cd_scale=1.0, beta=prm["beta"], re_ref=prm["re_ref"], reynolds=True)
+        V = fall.fall_speed(mass, rho, area, cd, sutherland_mu(T), law, g=G)
+    else:
+        K = fall.mass_ratio(mass, cd, area)
+        if effect == "drag_scale":
+            K = K * prm["c"]
+        V = fall.terminal_speed_k(K, rho, G)
+    return q * V, rho, p, T, rh
+
+
+def _fall_from_rest(z0, dt, n_max, w_air, atm, prm, mass, area, cd):
+    """Point-model dynamics in the vertical, released at rest: m dv/dt = D - m g, RK2 at
+    dt / 5; the drag per unit mass is g (rel / V_t(z))^2, V_t tabulated on the grid. Returns
+    the lists of heights (one more than velocities) and velocities."""
+    sub = 5
+    h = dt / sub
+    zg = atm[0]
+    dzg = float(zg[1] - zg[0])
+    k_tab = (G / _terminal(zg, atm, None, prm, mass, area, cd)[0] ** 2).tolist()
+    zs, vzs = [z0], []
+    z, vz = z0, 0.0
+    while z > 0.0 and len(vzs) < n_max - 1:
+        i = len(vzs)
+        vzs.append(vz)
+        w_i = float(w_air(z, i))
+        for _ in range(sub):
+            j = min(max(int(z / dzg), 0), len(k_tab) - 2)
+            fr = z / dzg - j
+            k = k_tab[j] + (k_tab[j + 1] - k_tab[j]) * fr
+            rel = w_i - vz
+            a1 = -G + k * rel * abs(rel)
+            rel2 = w_i - (vz + h * a1)
+            a2 = -G + k * rel2 * abs(rel2)
+            z += h * (vz + 0.5 * h * a1)
+            vz += 0.5 * h * (a1 + a2)
+        zs.append(z)
+    return np.asarray(zs[:len(vzs)]), np.asarray(vzs)
+
+
+def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.0,
+                   dt: float = 0.5, noise_sd: float = 0.2, noise_tau_s: float = 20.0,
+                   dT0: float | None = None, rh0: float = 0.85,
+                   mass_kg: float = SONDES["RD41"]["mass"],
+                   chute_area_m2: float = SONDES["RD41"]["area"],
+                   drag_coef: float = SONDES["RD41"]["cd"],
+                   launch_time: str = "2024-08-13T12:00:00.000", sonde_id: str = "900000000",
+                   u: float = 6.0, v: float = -2.0) -> xr.Dataset:
+    """One synthetic measured fall (the readers' layout, ``file_kind='synthetic'``) with the
+    hidden ``effect`` (see the module docstring); ``params`` override its defaults. The
+    generator's draws, in order: the warm offset (when ``dT0`` is None), the sonde's factor
+    (``sonde_drag_scatter``), the red w (:func:`ar1_series`), the pendulum phase, the white
+    noise (``gps_noise``)."""
+    effect = None if effect in (None, "control", "air_density") else effect
+    if effect is not None and effect not in HIDDEN_EFFECTS:
+        raise ValueError(f"effect = {effect!r}: choose one of {HIDDEN_EFFECTS}")
+    prm = {**_DEFAULTS.get(effect, {}), **(params or {})}
+    rng = np.random.default_rng(seed)
+    atm = synthetic_atmosphere(dT0=12.0 + rng.normal(0, 1.5) if dT0 is None else dT0, rh0=rh0)
+    q = 1.0 + rng.normal(0.0, prm["sd"]) if effect == "sonde_drag_scatter" else 1.0
+    n_max = int(4.0 * z0 / 8.0 / dt) + 10
+    red = ar1_series(rng, n_max, noise_sd, noise_tau_s, dt)
+    phase = rng.uniform(0, 2 * np.pi)
+    white = rng.normal(0.0, prm.get("sigma", 0.0), n_max) if effect == "gps_noise" \
+        else np.zeros(n_max)
+
+    def w_air(z, i):
+        return true_w(z, effect, prm) + red[min(i, n_max - 1)]
+
+    def vz_at(z, i):
+        t = i * dt
+        V, *_ = _terminal(z, atm, effect, prm, mass_kg, chute_area_m2, drag_coef, q)
+        vz = w_air(z, i) - V
+        if effect == "release_transient":
+            vz -= prm["A"] * np.exp(-t / prm["tau_s"])
+        if effect == "pendulum":
+            vz += prm["A"] * np.sin(2.0 * np.pi * t / prm["period_s"] + phase)
+        return vz
+
+    if effect == "vertical_acceleration":
+        z, vz = _fall_from_rest(z0, dt, n_max, w_air, atm, prm, mass_kg, chute_area_m2,
+                                drag_coef)
+    else:
+        z, vz = euler_fall(z0, dt, vz_at, n_max)
+    n = vz.size
+    vz = vz + white[:n]
+    _, _, p, T, rh = _terminal(z, atm, None, prm, mass_kg, chute_area_m2, drag_coef)
+    V_aspen = fall.terminal_speed(mass_kg, rho_dry(p, T, R_SYN), chute_area_m2, drag_coef, G)
+    return _drifting_sonde(np.arange(n) * dt, dt, z, p, T, rh, vz, vz + V_aspen, u, v, 13.0,
+                           -57.0, launch_time,
+                           _attrs(sonde_id, mass_kg, chute_area_m2, drag_coef,
+                                  f"synthetic, hidden effect {effect}"))
+
+
+def write_synthetic_set(folder, n: int, effect=None, params=None, *, seed: int = 0,
+                        z0_range=(6000.0, 9000.0), first_index: int = 0, **kw) -> dict:
+    """Write ``n`` synthetic falls with the hidden ``effect`` as ASPEN-QC-like files
+    ``D20240813_HHMMSSQC.nc`` in ``folder`` (:func:`dropjax.io.write_aspen_qc_like`: QC
+    layout, float32, surface first). Returns ``{"paths", "effect", "params"}``."""
+    from . import write_aspen_qc_like
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    paths = []
+    for k in range(n):
+        i = first_index + k
+        hh, mm = 8 + (i * 7) // 60, (i * 7) % 60
+        stamp = f"{hh:02d}{mm:02d}00"
+        ds = synthetic_fall(effect, params, seed=int(rng.integers(2**31)),
+                            z0=float(rng.uniform(*z0_range)),
+                            launch_time=f"2024-08-13T{hh:02d}:{mm:02d}:00.000",
+                            sonde_id=f"9{i:08d}", **kw)
+        paths.append(write_aspen_qc_like(ds, folder / f"D20240813_{stamp}QC.nc"))
+    return {"paths": paths, "effect": effect, "params": {**_DEFAULTS.get(effect, {}),
+                                                         **(params or {})}}
+
+
+# --------------------------------------------------------------------------- AVAPS D writer
 def _fmt(x, fmt: str, sentinel: float) -> str:
     return format(sentinel if not np.isfinite(x) else x, fmt)
 
 
-def write_avaps_d_like(ds: xr.Dataset, path, *, channel: int = 1) -> "Path":
+def write_avaps_d_like(ds: xr.Dataset, path, *, channel: int = 1) -> Path:
     """Write a sonde in the common layout as an AVAPS D text file (NOAA 1.7 layout, 4 Hz:
     ``S00`` rows with PTU and GPS alternate with ``S10`` GPS-only rows). The sonde velocity
     comes from ``vx``/``vy`` (else ``u``/``v``) as a 'from' direction and a speed; NaN become

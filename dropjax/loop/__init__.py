@@ -6,30 +6,29 @@ Public API:
   -> the report of the greedy forward selection of effects by cross-validation by sonde;
 * :class:`LoopSettings` (:class:`FeatureSettings`, :class:`EffectSettings`,
   :class:`CriterionSettings`), :class:`LoopError`;
-* :data:`EFFECTS` / :data:`EFFECT_NAMES` (the candidate effects), :class:`Model`,
-  :func:`predict`, :func:`fit_model`, :func:`predict_heldout`;
-* :func:`build_samples` (features of measured falls), :func:`horizontal_residual`;
+* :data:`EFFECTS` / :data:`EFFECT_NAMES` (the candidate effects, one :class:`Effect` class
+  each), :class:`Model`, :func:`predict`, :func:`fit_model`, :func:`predict_heldout`;
+* :func:`build_samples` (features of measured falls: :class:`FallSamples`),
+  :func:`horizontal_residual`;
 * :func:`write_report_atomic`, :func:`make_figures`;
-* :mod:`dropjax.loop.synthetic` (falls with one hidden effect, for tests).
+* ``dropjax.io.synthetic`` (falls with one hidden effect, for tests).
 
-See ``docs/loop.md``. NumPy/SciPy only; no global state (JAX's x64 flag is untouched).
+Modules: ``features`` (samples) -> ``effects`` (the candidates and the model) -> ``fit`` ->
+``cv`` -> ``select`` -> ``report`` -> ``run``; ``spectra``, ``horizontal``, ``plots``,
+``settings``. See ``docs/loop.md``. NumPy/SciPy only; no global state (JAX's x64 flag is
+untouched).
 """
-from .core import (
-    CriterionSettings,
-    LoopError,
-    LoopResult,
-    LoopSettings,
-    cross_validate,
-    make_folds,
-    run_loop,
-    run_loop_on_samples,
-    write_report_atomic,
-)
-from .effects import EFFECT_NAMES, EFFECTS, Effect, EffectSettings, Model, predict
-from .features import FeatureSettings, Samples, build_samples, sutherland_mu
-from .fit import fit_model, fit_noise, predict_heldout, residual_spectrum
+from .cv import cross_validate, make_folds
+from .effects import EFFECT_NAMES, EFFECTS, Effect, EffectSettings, Model, fit_noise, predict
+from .features import FallSamples, FeatureSettings, build_samples, sutherland_mu
+from .fit import fit_model, predict_heldout
 from .horizontal import horizontal_residual
 from .plots import make_figures
+from .report import write_report_atomic
+from .run import LoopResult, run_loop
+from .select import run_loop_on_samples
+from .settings import CriterionSettings, LoopError, LoopSettings
+from .spectra import residual_spectrum
 
 __all__ = [
     "EFFECTS",
@@ -37,12 +36,12 @@ __all__ = [
     "CriterionSettings",
     "Effect",
     "EffectSettings",
+    "FallSamples",
     "FeatureSettings",
     "LoopError",
     "LoopResult",
     "LoopSettings",
     "Model",
-    "Samples",
     "build_samples",
     "cross_validate",
     "fit_model",

@@ -1,6 +1,6 @@
 """Per-sample features of measured falls, flattened over sondes (NumPy, no global state).
 
-One :class:`Samples` holds every usable sample of a set of sondes as flat arrays: height,
+One :class:`FallSamples` holds every usable sample of a set of sondes as flat arrays: height,
 p, T, rh, the densities (dry, moist, ISA, constant), dynamic viscosity (Sutherland), the
 measured sonde vertical velocity ``vz`` and its smoothed time derivative ``az`` (the z'' of
 Eq. 19), time since release, the sonde's fall-model settings (m, A, CD from the file
@@ -14,6 +14,7 @@ faster than ``min_fall_speed`` (which drops the splash and the last samples on t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -30,9 +31,10 @@ from ..constants import G
 from ..fall import chute_diameter
 
 __all__ = [
+    "FallSamples",
     "FeatureSettings",
     "G",
-    "Samples",
+    "SegmentIndex",
     "SondeInfo",
     "build_samples",
     "chute_diameter",
@@ -93,7 +95,7 @@ class FeatureSettings:
 
 @dataclass
 class SondeInfo:
-    """One sonde of a :class:`Samples` set."""
+    """One sonde of a :class:`FallSamples` set."""
 
     index: int
     sonde_id: str
@@ -115,9 +117,26 @@ _ARRAYS = ("sonde", "t", "z", "p", "T", "rh", "vz", "az", "rho_dry", "rho_moist"
            "rho_const", "mu", "mass", "area", "cd", "diam", "block", "seg")
 
 
+class SegmentIndex:
+    """Samples ordered by (segment, time), with each sample's position within its segment (the
+    noise model's recursion runs over this order)."""
+
+    def __init__(self, seg: np.ndarray, t: np.ndarray):
+        self.order = np.lexsort((t, seg))
+        seg = seg[self.order]
+        first = np.ones(seg.size, bool)
+        first[1:] = seg[1:] != seg[:-1]
+        starts = np.flatnonzero(first)
+        self.first = first                                  # first sample of its segment
+        self.start_of = starts[np.cumsum(first) - 1]        # segment start (ordered index)
+        self.k = np.arange(seg.size) - self.start_of + 1    # 1 at the start
+
+
 @dataclass
-class Samples:
-    """Flat per-sample arrays over a set of sondes (see the module docstring)."""
+class FallSamples:
+    """Flat per-sample arrays over a set of sondes (see the module docstring). The arrays are
+    not modified after construction (``mask`` and ``take`` make new sets), so derived indices
+    are cached."""
 
     sonde: np.ndarray
     t: np.ndarray
@@ -158,14 +177,20 @@ class Samples:
         """The distinct sonde indices present, sorted."""
         return np.unique(self.sonde)
 
-    def take(self, sonde_indices) -> Samples:
+    @cached_property
+    def segment_index(self) -> SegmentIndex:
+        """The (segment, time) ordering of the samples, computed once per set."""
+        return SegmentIndex(self.seg, self.t)
+
+    def take(self, sonde_indices) -> FallSamples:
         """The samples of the given sondes (indices into ``sondes``; infos are kept whole)."""
         keep = np.isin(self.sonde, np.asarray(list(sonde_indices), dtype=int))
         return self.mask(keep)
 
-    def mask(self, keep) -> Samples:
+    def mask(self, keep) -> FallSamples:
+        """The samples where ``keep`` is true (sonde infos are kept whole)."""
         keep = np.asarray(keep, dtype=bool)
-        return Samples(**{k: getattr(self, k)[keep] for k in _ARRAYS}, sondes=self.sondes)
+        return FallSamples(**{k: getattr(self, k)[keep] for k in _ARRAYS}, sondes=self.sondes)
 
     def sonde_slices(self) -> dict[int, np.ndarray]:
         """sonde index -> sample indices (in time order)."""
@@ -218,7 +243,7 @@ def _segments(t: np.ndarray, dt_nominal: float) -> np.ndarray:
 
 
 def build_samples(datasets, settings: FeatureSettings = FeatureSettings()):
-    """Features of many sondes -> ``(Samples, rejected)``; ``rejected`` lists ``(source_file,
+    """Features of many sondes -> ``(FallSamples, rejected)``; ``rejected`` lists ``(source_file,
     reason, code)`` for sondes the loop cannot use (no fall-model settings, too few usable
     samples); they never stop the set."""
     parts, infos, rejected = [], [], []
@@ -262,10 +287,10 @@ def build_samples(datasets, settings: FeatureSettings = FeatureSettings()):
         empty = {k: np.zeros(0) for k in _ARRAYS}
         for k in ("sonde", "block", "seg"):
             empty[k] = np.zeros(0, dtype=int)
-        return Samples(**empty, sondes=[]), rejected
+        return FallSamples(**empty, sondes=[]), rejected
     cat = {k: np.concatenate([p_[k] for p_ in parts]) for k in parts[0]}
     p, T, rh, z = cat["p"], cat["T"], cat["rh"], cat["z"]
-    samples = Samples(
+    samples = FallSamples(
         sonde=cat["sonde"].astype(int), t=cat["t"], z=z, p=p, T=T, rh=rh, vz=cat["vz"],
         az=cat["az"], rho_dry=rho_dry(p, T, settings.r_dry), rho_moist=rho_moist(p, T, rh),
         rho_isa=standard_atmosphere_rho(z), rho_const=constant_rho(z, settings.rho_constant)

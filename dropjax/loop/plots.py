@@ -2,25 +2,22 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ..output import atomic_write
 
 __all__ = ["make_figures"]
 
 
 def _save(fig, path: Path):
-    """Save to a temporary file and rename (never a half-written figure)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=120)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Save via a temporary file renamed over ``path`` (never a half-written figure)."""
+    def write(tmp):
+        fig.savefig(tmp, dpi=120, format=path.suffix.lstrip("."))
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a figure is meant to be read
+
+    atomic_write(path, write)
 
 
 def _layer_means(z, r, dz=500.0):

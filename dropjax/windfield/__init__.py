@@ -6,7 +6,7 @@ heights. Synthesis: POD of the cross-spectral matrix at every frequency (`method
 paper's) or Cholesky factors interpolated between anchors (`method="fast"`). See
 `docs/windfield.md`.
 """
-from .cache import cache_path, config_key, load_or_generate
+from .cache import cache_path, config_key, default_cache_dir, load_or_generate
 from .coherence import COHERENCE_FLOOR, davenport, normalized_blocks, spectral_matrix
 from .config import FieldConfig, estimate_bytes
 from .generate import ALGORITHM_VERSION, fluctuations, generate_field
@@ -18,7 +18,8 @@ from .targets import (frequencies, heights, mean_profile, sigma_profiles, target
 
 __all__ = [
     "ALGORITHM_VERSION", "COHERENCE_FLOOR", "FieldConfig", "Grid", "NotPositiveDefiniteError",
-    "SpectralParams", "cache_path", "config_key", "davenport", "esdu85020", "estimate_bytes",
+    "SpectralParams", "cache_path", "config_key", "davenport", "default_cache_dir", "esdu85020",
+    "estimate_bytes",
     "fluctuations", "frequencies", "generate_field", "heights", "load_or_generate", "log_law",
     "mean_profile", "normalized_blocks", "params_from_config", "point_spectra", "profiles",
     "sigma_profiles", "spectral_matrix", "synthesize", "target_coherence", "target_spectra",

@@ -23,6 +23,14 @@ from .generate import ALGORITHM_VERSION, generate_field
 _NOT_IN_KEY = ("chunk", "progress", "max_memory_gb", "lapack_threads")
 
 
+def default_cache_dir() -> Path:
+    """`$DROPJAX_CACHE_DIR`, else `$XDG_CACHE_HOME/dropjax`, else `~/.cache/dropjax`."""
+    if os.environ.get("DROPJAX_CACHE_DIR"):
+        return Path(os.environ["DROPJAX_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "dropjax"
+
+
 def config_key(cfg: FieldConfig) -> str:
     """Hex SHA-256 of the field-defining settings and the algorithm version."""
     d = {k: v for k, v in cfg.to_dict().items() if k not in _NOT_IN_KEY}

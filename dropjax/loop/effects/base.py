@@ -1,0 +1,222 @@
+"""The candidate-effect interface and the settings every effect reads.
+
+An effect is one small final class (one module per family: :mod:`.density`, :mod:`.drag`,
+:mod:`.motion`, :mod:`.pendulum`, :mod:`.noise`) that knows all of itself: its shared
+parameters (names, initial values, bounds), when it applies (and what it nests in), its
+contribution to the fall speed, how it is fitted (shared by least squares, projected out when
+linear, or local per sonde) and how it reports its fitted values. The :class:`~.model.Model`
+and the fitting code loop over a model's effects and call these methods; they never test an
+effect's name. Every method has a neutral default (no parameters, no contribution), so a class
+overrides only what its effect does.
+
+The fall speed of a model (see :func:`~.model.predict_parts`) is built in stages, each a hook:
+density (``add_to`` switches ``model.density``) -> gravity (``gravity``) -> ``log K``
+(``log_k``) -> the drag law (``drag_law``) -> per-sonde factor (``factor``) -> shared additive
+terms (``additive``) -> local additive terms (``local_term``).
+"""
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from ...constants import G
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..features import FallSamples
+    from .model import Model
+
+__all__ = ["Effect", "EffectSettings", "layer_index", "window_index"]
+
+
+@dataclass(frozen=True)
+class EffectSettings:
+    """Fixed choices of the candidate effects (not fitted)."""
+
+    g: float = G
+    layer_m: float = 500.0          # vertical_air_motion layer depth (the w_profile grid)
+    z_top_m: float = 15000.0        # top of the layer grid (set from the fitting data)
+    re_ref: float = 2.0e5           # drag_vs_reynolds reference Reynolds number
+    w_ridge: float = 1e-4           # ridge on the layer w (fraction of the data weight)
+    transient_taus_s: tuple = (2.0, 8.0, 30.0)   # release_transient multi-start of tau
+    transient_tau_max_s: float = 60.0  # upper bound of tau: a transient, not a height trend
+    transient_t0_s: float = 0.0     # A is the transient at this time since release (set by the
+    #                                 loop to the median first usable sample time)
+    pendulum_band_hz: tuple = (0.1, 0.9)
+    pendulum_window_s: float = 60.0
+    pendulum_ridge: float = 1e-2    # ridge on the windowed amplitudes (fraction of the data)
+    scatter_ridge: float = 1e-3     # ridge pulling q_s to 1 (fraction of the sonde's data)
+    g_eff_min: float = 0.05         # g + z'' clipped at this fraction of g
+
+    def n_layers(self) -> int:
+        """Number of ``layer_m`` layers from the surface to ``z_top_m`` (at least 1)."""
+        return max(1, int(np.ceil(self.z_top_m / self.layer_m)))
+
+    def layer_edges(self) -> np.ndarray:
+        """Edges (m) of the layer grid, ``n_layers() + 1`` of them."""
+        return np.arange(self.n_layers() + 1) * self.layer_m
+
+
+def layer_index(z, settings: EffectSettings) -> np.ndarray:
+    """The layer of each height ``z`` (m) on the settings' grid, clipped into it."""
+    return np.clip((np.asarray(z) // settings.layer_m).astype(int), 0, settings.n_layers() - 1)
+
+
+def window_index(t, settings: EffectSettings) -> np.ndarray:
+    """The pendulum window (``pendulum_window_s`` long, from release) of each time ``t`` (s)."""
+    return np.floor(np.asarray(t) / settings.pendulum_window_s).astype(int)
+
+
+class Effect(abc.ABC):
+    """A candidate effect of the fall model (see the module docstring).
+
+    Class attributes: ``name`` (the candidate's name in configs and reports), ``role``
+    ('density', 'fall_speed', 'residual' or 'noise': a noise effect changes the likelihood,
+    not the mean, and is scored by it), ``description``, ``local_kind`` (None, 'factor' for a
+    per-sonde factor on the drag fall speed, 'additive' for a per-sonde additive term: local
+    parameters, fitted per sonde; factors are solved before additive terms) and ``steady``
+    (False for an effect that is not part of a new sonde's steady drag law); ``has_ablation``
+    (True: the report always has ``<name>_ablation``, see :meth:`ablations`)."""
+
+    name: ClassVar[str]
+    role: ClassVar[str]
+    description: ClassVar[str]
+    local_kind: ClassVar[str | None] = None
+    steady: ClassVar[bool] = True
+    has_ablation: ClassVar[bool] = False
+    ablation_label_key: ClassVar[str] = "variant"   # report keys of an ablation entry
+    ablation_gain_key: ClassVar[str] = "score_gain_of_effect"
+
+    @property
+    def local(self) -> bool:
+        """Whether the effect has per-sonde (local) parameters."""
+        return self.local_kind is not None
+
+    # ----------------------------------------------------------------- applicability
+    def applicable(self, model: Model) -> tuple[bool, str]:
+        """``(True, '')``, or ``(False, reason)`` when the effect cannot be added to ``model``."""
+        if self.name in model.effects:
+            return False, "already in the model"
+        why = self.why_not(model)
+        return (not why), why
+
+    def why_not(self, model: Model) -> str:
+        """Why the effect cannot be added to ``model`` (not already in it); '' when it can."""
+        return ""
+
+    def add_to(self, model: Model) -> None:
+        """Switches the effect sets when it joins ``model`` (density source, noise model)."""
+
+    # ----------------------------------------------------------------- shared parameters
+    def shared_names(self, model: Model) -> list[str]:
+        """Names of the shared parameters (fitted on the fitting sondes)."""
+        return []
+
+    def init(self, model: Model) -> np.ndarray:
+        """Initial values of the shared parameters."""
+        return np.zeros(len(self.shared_names(model)))
+
+    def bounds(self, model: Model) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` bounds of the shared parameters."""
+        return np.zeros(0), np.zeros(0)
+
+    def param_counts(self, model: Model, n_windows_per_sonde: float = 1.0) -> tuple[int, float]:
+        """``(shared, local per sonde)`` parameters the effect adds (for parsimony)."""
+        return len(self.shared_names(model)), 0.0
+
+    def n_params(self, model: Model, n_sondes: int = 1, n_windows_per_sonde: float = 1.0
+                 ) -> float:
+        """Effective parameter count (for parsimony): shared + local per sonde x sondes."""
+        a, b = self.param_counts(model, n_windows_per_sonde)
+        return a + b * n_sondes
+
+    # ----------------------------------------------------------------- prediction stages
+    def gravity(self, model: Model, S: FallSamples, g_eff: np.ndarray) -> np.ndarray:
+        """The effective gravity per sample, given the stage before (``g`` everywhere)."""
+        return g_eff
+
+    def log_k(self, model: Model, log_k: np.ndarray) -> np.ndarray:
+        """``log(m / (CD A))`` per sample, given the stage before (the file's value)."""
+        return log_k
+
+    def drag_law(self, model: Model, S: FallSamples) -> dict:
+        """Keyword arguments of ``dropjax.fall.fall_speed_from_log_k`` (the drag law)."""
+        return {}
+
+    def factor(self, model: Model, S: FallSamples) -> np.ndarray | None:
+        """A per-sample factor on the drag fall speed, or None."""
+        return None
+
+    def additive(self, model: Model, S: FallSamples) -> np.ndarray | None:
+        """A shared additive term of the fall speed (m/s), or None."""
+        return None
+
+    def local_term(self, model: Model, S: FallSamples) -> np.ndarray | None:
+        """A local (per-sonde) additive term of the fall speed (m/s), or None."""
+        return None
+
+    # ----------------------------------------------------------------- fitting
+    def projector(self, model: Model, S: FallSamples):
+        """For shared parameters that enter linearly: an object with ``clear()`` (parameters
+        to zero) and ``solve(c) -> (c_left, extra_rows)`` (the optimal parameters for the
+        residual ``c`` set in the model; the remaining residual and ridge rows), so that the
+        nonlinear fit runs without them (variable projection). None: fitted with the rest."""
+        return None  # noqa: RET501 (the interface's answer for most effects)
+
+    def extra_starts(self, model: Model, x: np.ndarray) -> list[np.ndarray]:
+        """More starting points of this effect's shared parameters (``x``: the first)."""
+        return []
+
+    def prepare_fit(self, model: Model, S: FallSamples, refit: Callable) -> None:
+        """Before a fit of ``model`` to ``S`` (``refit(m)`` fits another model to ``S``)."""
+
+    def ensure_local(self, model: Model, S: FallSamples) -> None:
+        """Grow the model's local parameter arrays to cover the sondes of ``S``."""
+
+    def local_ready(self, model: Model) -> bool:
+        """Whether the local parameters can be fitted now."""
+        return self.local
+
+    def fit_local(self, model: Model, S: FallSamples, V, y, fit_mask, sondes):
+        """Fit the local parameters on ``fit_mask`` (``sondes``: the sondes there) to ``y``,
+        the measured fall speed minus every other term (a factor effect: the additive terms;
+        an additive one: the factor times ``V`` too), in place; returns the fitted term."""
+        return None  # noqa: RET501 (a factor effect has no term to return)
+
+    def finish_local_fit(self, model: Model, S: FallSamples, fit_mask, sondes) -> None:
+        """After the local backfitting rounds (population values)."""
+
+    def heldout_factor(self, model: Model, S: FallSamples, V, add) -> np.ndarray | None:
+        """A factor effect on held-out sondes: fitted on other samples than it scores."""
+        return None
+
+    def heldout_term(self, model: Model, S: FallSamples, y) -> np.ndarray | None:
+        """An additive local effect on held-out sondes, fitted to ``y`` on other samples than
+        it scores."""
+        return None
+
+    def to_new_sonde(self, model: Model, S: FallSamples) -> None:
+        """Make ``model`` (a copy) predict sondes it has never seen (no local fit)."""
+
+    def population_factor(self, model: Model) -> float | None:
+        """The factor of a sonde never seen (a factor effect), or None."""
+        return None
+
+    def ablations(self, model: Model) -> dict[str, Callable]:
+        """``{label: edit}`` for an effect that is in the baseline: each ``edit(m)`` removes it
+        from a copy of a fitted model in a different way (``has_ablation`` effects)."""
+        return {}
+
+    # ----------------------------------------------------------------- report
+    def shared_params_report(self, model: Model) -> dict:
+        """The fitted shared parameters by name."""
+        if self.name not in model.shared:
+            return {}
+        return {nm: float(v) for nm, v in zip(self.shared_names(model), model.shared[self.name])}
+
+    @abc.abstractmethod
+    def params_report(self, model: Model) -> dict:
+        """Human-readable fitted parameters of the effect in ``model`` (JSON-ready)."""

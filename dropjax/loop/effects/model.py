@@ -1,0 +1,173 @@
+"""The model: the baseline (ASPEN's point model) plus effects, and its fall speed.
+
+Fall speed of sample i of sonde s (m/s, positive down):
+
+    V_i = q_s V_drag(rho_i, g_eff,i, K) + [shared additive terms] + [local additive terms]
+
+built by the effects' stages (``base.Effect``): the density source (``model.density``), the
+effective gravity, log K = log(m / (CD A)), the drag law, the per-sonde factor, the additive
+terms. :data:`EFFECTS` is the registry of the candidates, in their report order.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ... import fall
+from ..features import FallSamples
+from .base import Effect, EffectSettings
+from .density import AirDensity, Humidity
+from .drag import DragScale, DragVsReynolds, SondeDragScatter, VerticalAcceleration
+from .motion import ReleaseTransient, VerticalAirMotion
+from .noise import GpsNoise
+from .pendulum import Pendulum
+
+__all__ = ["EFFECTS", "EFFECT_NAMES", "Model", "predict", "predict_parts", "sonde_factor"]
+
+EFFECTS: dict[str, Effect] = {e.name: e for e in (
+    AirDensity(), Humidity(), DragScale(), DragVsReynolds(), VerticalAirMotion(),
+    VerticalAcceleration(), Pendulum(), ReleaseTransient(), GpsNoise(), SondeDragScatter())}
+EFFECT_NAMES = tuple(EFFECTS)
+
+
+@dataclass
+class Model:
+    """Baseline plus effects (names, in the order added). ``shared`` maps effect -> parameter
+    array; ``q`` (per sonde index) and ``pend_a``/``pend_b`` (per sonde index and window) are
+    the local parameters of ``sonde_drag_scatter`` and ``pendulum``; ``pendulum_f`` the
+    pendulum frequency (Hz); ``q_pop`` the population (geometric) mean of q_s, the factor of a
+    new sonde; ``noise`` the residual noise model."""
+
+    settings: EffectSettings
+    base_density: str = "dry"
+    density: str = "dry"
+    effects: list = field(default_factory=list)
+    shared: dict = field(default_factory=dict)
+    q: np.ndarray | None = None
+    pend_a: np.ndarray | None = None
+    pend_b: np.ndarray | None = None
+    pendulum_f: float | None = None
+    q_pop: float = 1.0
+    noise: dict = field(default_factory=lambda: {"kind": "ar1"})
+
+    def copy(self) -> Model:
+        """A copy whose arrays and lists can be changed without touching this model."""
+        c = dataclasses.replace(self)
+        c.effects = list(self.effects)
+        c.shared = {k: np.array(v, float) for k, v in self.shared.items()}
+        for k in ("q", "pend_a", "pend_b"):
+            v = getattr(self, k)
+            setattr(c, k, None if v is None else np.array(v, float))
+        c.noise = dict(self.noise)
+        return c
+
+    def with_effect(self, name: str) -> Model:
+        """A copy with ``name`` added (parameters at their initial values)."""
+        eff = EFFECTS[name]
+        c = self.copy()
+        shared = eff.init(c)
+        eff.add_to(c)
+        c.effects.append(name)
+        if shared.size:
+            c.shared[name] = shared
+        return c
+
+    def has(self, name: str) -> bool:
+        """Whether the effect ``name`` is in the model."""
+        return name in self.effects
+
+    def effect_objects(self) -> list[Effect]:
+        """The model's effects, in the order added."""
+        return [EFFECTS[n] for n in self.effects]
+
+    @property
+    def has_local(self) -> bool:
+        """Whether any effect has per-sonde parameters."""
+        return any(e.local for e in self.effect_objects())
+
+    def shared_layout(self) -> list[tuple[str, list[str]]]:
+        """``[(effect, parameter names)]`` of the effects with shared parameters."""
+        return [(e.name, e.shared_names(self)) for e in self.effect_objects()
+                if e.shared_names(self)]
+
+    def pack(self) -> np.ndarray:
+        """The shared parameters as one vector (``shared_layout`` order)."""
+        parts = [np.asarray(self.shared[n], float) for n, _ in self.shared_layout()]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def unpack(self, x) -> None:
+        """Set the shared parameters from one vector (``shared_layout`` order)."""
+        i = 0
+        for n, names in self.shared_layout():
+            self.shared[n] = np.array(x[i:i + len(names)], float)
+            i += len(names)
+
+    def bounds(self):
+        """``(lower, upper)`` bounds of :meth:`pack`'s vector."""
+        lo, hi = [], []
+        for n, _ in self.shared_layout():
+            a, b = EFFECTS[n].bounds(self)
+            lo.append(a), hi.append(b)
+        if not lo:
+            return np.zeros(0), np.zeros(0)
+        return np.concatenate(lo), np.concatenate(hi)
+
+    def n_params(self, n_sondes: int = 1, n_windows_per_sonde: float = 1.0) -> float:
+        """Effective parameter count of the effects (shared + local x sondes)."""
+        return sum(e.n_params(self, n_sondes, n_windows_per_sonde)
+                   for e in self.effect_objects())
+
+    def params_report(self, name: str) -> dict:
+        """Human-readable fitted parameters of the effect ``name``."""
+        return EFFECTS[name].params_report(self)
+
+    def predict(self, S: FallSamples) -> np.ndarray:
+        """The model's fall speed at every sample (:func:`predict`)."""
+        return predict(self, S)
+
+
+def predict_parts(model: Model, S: FallSamples):
+    """``(V, add, local)``: the drag fall speed before the per-sonde factor, the shared
+    additive terms and the local additive terms (zeros where absent). The fall speed is
+    ``factor[sonde] * V + add + local``."""
+    st = model.settings
+    effs = model.effect_objects()
+    rho = S.rho(model.density)
+    geff = np.full(S.n, st.g)
+    log_k = np.log(fall.mass_ratio(S.mass, S.cd, S.area))
+    law: dict = {}
+    for e in effs:
+        geff = e.gravity(model, S, geff)
+        log_k = e.log_k(model, log_k)
+        law.update(e.drag_law(model, S))
+    V = fall.fall_speed_from_log_k(log_k, rho, geff, **law)
+    add, local = np.zeros(S.n), np.zeros(S.n)
+    for e in effs:
+        a = e.additive(model, S)
+        if a is not None:
+            add += a
+        lt = e.local_term(model, S)
+        if lt is not None:
+            local += lt
+    return V, add, local
+
+
+def sonde_factor(model: Model, S: FallSamples) -> np.ndarray | None:
+    """The product of the per-sonde factors on the drag fall speed per sample (None: none)."""
+    fac = None
+    for e in model.effect_objects():
+        f = e.factor(model, S)
+        if f is not None:
+            fac = f if fac is None else fac * f
+    return fac
+
+
+def predict(model: Model, S: FallSamples) -> np.ndarray:
+    """The model's fall speed (m/s, positive down) at every sample."""
+    V, add, local = predict_parts(model, S)
+    fac = sonde_factor(model, S)
+    if fac is not None:
+        V = V * fac
+    return V + add + local

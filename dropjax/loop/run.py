@@ -1,0 +1,133 @@
+"""``run_loop``: read the measured falls, run the selection, assemble the report."""
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .cv import make_folds
+from .effects import Model, predict
+from .features import FallSamples, build_samples
+from .fit import predict_heldout
+from .report import build_report
+from .select import run_loop_on_samples
+from .settings import LoopError, LoopSettings
+from .spectra import residual_spectrum
+
+__all__ = ["LoopResult", "run_loop"]
+
+
+@dataclass
+class LoopResult:
+    """What :func:`run_loop` returns: the report, the models, the samples and residuals."""
+
+    report: dict
+    model: Model
+    baseline: Model
+    fit_samples: FallSamples
+    holdout_samples: FallSamples | None
+    resid_before_fit: np.ndarray
+    resid_after_fit: np.ndarray
+    resid_before_eval: np.ndarray
+    resid_after_eval: np.ndarray
+    eval_samples: FallSamples
+    spectra: dict = field(default_factory=dict)
+
+
+def _rejected_list(batch_rejected, errors, loop_rejected) -> list:
+    out = []
+    codes = {e.path: e.code for e in errors}
+    for path, reason in batch_rejected:
+        out.append({"path": str(path), "reason": reason, "code": codes.get(str(path), "")})
+    for path, reason, code in loop_rejected:
+        out.append({"path": str(path), "reason": reason, "code": code})
+    return out
+
+
+def _read(source, kind, mixed, sonde_params, settings: LoopSettings, reference_type=None):
+    """Read a batch and build its samples: ``(batch, samples, rejected, kept datasets)``."""
+    from ..io import read_batch
+
+    d_kwargs = {"sonde_params": dict(sonde_params)} if sonde_params else None
+    res = read_batch(source, kind=kind, mixed=mixed, reference_type=reference_type,
+                     d_kwargs=d_kwargs)
+    S, rej = build_samples(res.sondes, settings.features)
+    kept = {i.source_file for i in S.sondes}
+    datasets = [ds for ds in res.sondes if str(ds.attrs.get("source_file", "")
+                                               or ds.attrs.get("sonde_id", "?")) in kept]
+    return res, S, _rejected_list(res.rejected, res.errors, rej), datasets
+
+
+def _sonde_type(S: FallSamples) -> dict:
+    """The fitting set's most common sonde type (the held-out set must be of it)."""
+    keys = Counter((i.mass_kg, i.chute_area_m2, i.drag_coef) for i in S.sondes)
+    m_, a_, c_ = keys.most_common(1)[0][0]
+    return {"mass_kg": m_, "chute_area_m2": a_, "drag_coef": c_}
+
+
+def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kind: str = "qc",
+             mixed: str = "reject", sonde_params: dict | None = None, log=print) -> LoopResult:
+    """Run the loop on measured falls.
+
+    **Arguments:**
+
+    - `data`: the fitting sondes (a file, folder, glob or list of them).
+    - `holdout`: optional held-out sondes (same forms; of the fitting set's sonde type when
+      `mixed='reject'`); without it the held-out numbers are those of the cross-validation.
+    - `settings`: a :class:`LoopSettings`; `kind`, `mixed`, `sonde_params`: reader options
+      (``dropjax.io.read_batch``); `log`: a callable for progress lines.
+
+    **Returns:** a :class:`LoopResult` (``.report`` is what ``loop_report.json`` holds). Bad
+    files are listed, never fatal; fewer than 2 usable fitting sondes raise :class:`LoopError`.
+    """
+    settings.validate()
+    t0 = time.perf_counter()
+    res, S, rejected, ds_fit = _read(data, kind, mixed, sonde_params, settings)
+    warnings = []
+    if kind == "both":
+        warnings.append("kind = 'both': the D and QC files of one sonde count as two sondes "
+                        "(not independent in the cross-validation)")
+    if S.n == 0 or len(S.sondes) < 2:
+        lines = "; ".join(f"{Path(r['path']).name}: {r['code']}" for r in rejected) or "none"
+        raise LoopError(f"data = {data!r}: {len(S.sondes)} usable sonde(s) of "
+                        f"{len(res.sondes) + len(res.rejected)} file(s) (need >= 2); "
+                        f"rejected: {lines}")
+    H, ds_hold, rejected_h = None, [], []
+    if holdout not in (None, "", []):
+        ref = _sonde_type(S) if mixed == "reject" else None
+        _, H, rejected_h, ds_hold = _read(holdout, kind, mixed, sonde_params, settings, ref)
+        if H.n == 0:
+            warnings.append(f"holdout = {holdout!r}: no usable sonde; evaluated by "
+                            "cross-validation instead")
+            H = None
+    t_read = time.perf_counter() - t0
+    core, model, baseline, cv = run_loop_on_samples(S, H, settings, log=log)
+    eval_S = H if H is not None else S
+    resid = {"before_fit": S.meas - predict(baseline, S), "after_fit": S.meas - predict(model, S),
+             "before_eval": eval_S.meas - predict(baseline, eval_S),
+             "after_eval": ((eval_S.meas - predict_heldout(model, eval_S)) if H is not None
+                            else S.meas - cv.pred),
+             "after_cv": S.meas - cv.pred}
+    spectra = {key: residual_spectrum(SS, resid[r]) for key, SS, r in (
+        ("fit_before", S, "before_fit"), ("fit_after", S, "after_fit"),
+        ("heldout_before", eval_S, "before_eval"), ("heldout_after", eval_S, "after_eval"))}
+    horiz = {}
+    if settings.horizontal:
+        from .horizontal import horizontal_residual
+
+        horiz = {"fit": horizontal_residual(ds_fit, g=settings.effects.g)}
+        if ds_hold:
+            horiz["heldout"] = horizontal_residual(ds_hold, g=settings.effects.g)
+    n_folds = len(make_folds(S, settings.criterion.folds, settings.criterion.seed))
+    report = build_report(core=core, settings=settings, data=data, holdout=holdout, kind=kind,
+                          mixed=mixed, S=S, H=H, eval_S=eval_S, rejected=rejected,
+                          rejected_h=rejected_h, resid=resid, spectra=spectra,
+                          horizontal=horiz, warnings=warnings, n_folds=n_folds, t_read=t_read,
+                          t_total=time.perf_counter() - t0)
+    return LoopResult(report=report, model=model, baseline=baseline, fit_samples=S,
+                      holdout_samples=H, resid_before_fit=resid["before_fit"],
+                      resid_after_fit=resid["after_fit"], resid_before_eval=resid["before_eval"],
+                      resid_after_eval=resid["after_eval"], eval_samples=eval_S, spectra=spectra)

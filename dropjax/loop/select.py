@@ -1,0 +1,273 @@
+"""Greedy forward selection of effects by cross-validation (``docs/loop.md`` sec. 5).
+
+* Mean effects are *significant* when their CV gain (``cv.gain``: mean over sondes of the log
+  MSE ratio) exceeds z SE and ``min_rel_gain``. Among the significant candidates, the
+  one-standard-error rule picks the one with the fewest parameters whose gain is within one
+  (paired, per-sonde) SE of the best one's.
+* Noise effects (role 'noise') do not change the mean: they are scored by the held-out
+  Gaussian log-likelihood of the residual's innovations (same paired rule), and are added only
+  in a step where no mean effect is significant.
+* Add the chosen effect, refit everything, repeat until no candidate is significant (or
+  ``max_steps``). Effects in the baseline that can be ablated (``Effect.has_ablation``) are
+  ablated from the final model and reported.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
+from .effects import EFFECTS, Model, predict
+from .features import FallSamples
+from .fit import fit_model, predict_heldout
+from .report import drag_by_height, mean_finite, rms_finite, w_profile
+from .settings import LoopError, LoopSettings
+
+__all__ = ["predict_shared_only", "run_loop_on_samples"]
+
+
+def _z(g: float, se: float):
+    return g / se if se > 0 and np.isfinite(se) else None
+
+
+def _candidate_entry(name, model, cur: CVResult, cand: CVResult | None, crit, note="",
+                     counts=(1, 1.0)) -> dict:
+    """One candidate's line of a step: its parameter counts and criterion values."""
+    eff = EFFECTS[name]
+    n_sh, n_loc = eff.param_counts(model, counts[1])
+    e = {"name": name, "role": eff.role, "n_shared_params": n_sh,
+         "n_local_params_per_sonde": n_loc, "n_params": n_sh + n_loc * counts[0]}
+    if cand is None:
+        e.update(status="not_applicable", note=note)
+        return e
+    g, se = gain(cur, cand, "mse")
+    ng, nse = gain(cur, cand, "nll")
+    e.update(cv_score=score(cand), score_gain=g, score_gain_se=se, z_score=_z(g, se),
+             cv_mse=cand.mse, cv_rms_ms=cand.rms, pooled_mse_gain=cur.mse - cand.mse,
+             cv_nll=cand.mean_nll, nll_gain=ng, nll_gain_se=nse, nll_z=_z(ng, nse))
+    if eff.role == "noise":
+        sig = bool(ng > crit.z * nse and ng > 0)
+        e["criterion"] = "held-out log-likelihood of the innovations, mean over sondes"
+    else:
+        sig = bool(g > crit.z * se and g > crit.min_rel_gain)
+        e["criterion"] = "held-out mean over sondes of log MSE"
+    e["significant"] = sig
+    e["status"] = "significant" if sig else "not_significant"
+    if note:
+        e["note"] = note
+    return e
+
+
+def _choose(entries, cands: dict, crit) -> str | None:
+    """The effect to add (one-SE rule among the significant mean effects, else the best
+    significant noise effect), or None."""
+    mean_sig = [e for e in entries if e.get("significant") and e["role"] != "noise"]
+    if mean_sig:
+        best = max(mean_sig, key=lambda e: e["score_gain"])
+        if not crit.one_se:
+            return best["name"]
+        pool = []
+        for e in mean_sig:
+            # how much better the best is than this candidate, with its paired SE
+            g, se = gain(cands[e["name"]], cands[best["name"]], "mse")
+            if e is best or g <= se:
+                pool.append(e)
+        return min(pool, key=lambda e: (e["n_params"], -e["score_gain"]))["name"]
+    noise_sig = [e for e in entries if e.get("significant") and e["role"] == "noise"]
+    if noise_sig:
+        return max(noise_sig, key=lambda e: e["nll_gain"])["name"]
+    return None
+
+
+def predict_shared_only(model: Model, S: FallSamples) -> np.ndarray:
+    """The model without any fit to the sondes it predicts (each local effect as for a sonde
+    never seen: per-sonde factors at the population value, no pendulum)."""
+    m = model.copy()
+    for e in model.effect_objects():
+        e.to_new_sonde(m, S)
+    return predict(m, S)
+
+
+def eval_rms(model: Model, H: FallSamples | None, shared_only=False) -> float:
+    """Held-out RMS (m/s) of ``model`` on ``H`` (NaN without a held-out set)."""
+    if H is None or H.n == 0:
+        return float("nan")
+    if shared_only and model.has_local:
+        return rms_finite(H.meas - predict_shared_only(model, H))
+    return rms_finite(H.meas - predict_heldout(model, H))
+
+
+def _setup(S: FallSamples, H: FallSamples | None, settings: LoopSettings):
+    """The effect settings of this data (layer grid top, transient t0), the baseline, the
+    folds and the parameter-count context ``(n_sondes, median windows per sonde)``."""
+    z_top = max(float(np.max(S.z)), float(np.max(H.z)) if H is not None and H.n else 0.0)
+    t_first = float(np.median([i.t_first_s for i in S.sondes if i.index in set(S.sonde_ids)]))
+    est = dataclasses.replace(settings.effects, z_top_m=float(
+        np.ceil((z_top + 1.0) / settings.effects.layer_m) * settings.effects.layer_m),
+        transient_t0_s=t_first)
+    baseline = Model(settings=est, base_density=settings.base_density,
+                     density=settings.base_density)
+    crit = settings.criterion
+    folds = Folds(S, make_folds(S, crit.folds, crit.seed))
+    counts = (len(S.sonde_ids), float(np.median([
+        np.ceil((S.t[idx].max() + 1e-9) / est.pendulum_window_s)
+        for idx in S.sonde_slices().values()])))
+    return baseline, folds, counts
+
+
+def _candidates(settings, current, cur_cv, folds, counts):
+    """Cross-validate every candidate added to ``current``: ``(entries, cv by name)``."""
+    crit = settings.criterion
+    entries, cands = [], {}
+    for name in settings.candidates:
+        ok, why = EFFECTS[name].applicable(current)
+        if not ok:
+            entries.append(_candidate_entry(name, current, cur_cv, None, crit, why, counts))
+            continue
+        cv = cross_validate(folds, [f.with_effect(name) for f in cur_cv.fits])
+        cands[name] = cv
+        entries.append(_candidate_entry(name, current, cur_cv, cv, crit, counts=counts))
+    return entries, cands
+
+
+def _step_line(step, cur_cv: CVResult, entries) -> str:
+    """The log line of a step: every candidate's gain and status."""
+    parts = []
+    for e in entries:
+        g = e.get("score_gain")
+        parts.append(f"{e['name']} {f'{g:+.4f}' if g is not None else '-'} ({e.get('status')})")
+    return f"step {step}: current CV RMS {cur_cv.rms:.4f} m/s; candidates " + ", ".join(parts)
+
+
+def _step_record(step, chosen, entries, current, new, cur_cv, new_cv, S, crit, heldout,
+                 eval_name):
+    """The report of a step that added ``chosen`` (``heldout(model, cv)``: held-out RMS)."""
+    e_ch = next(e for e in entries if e["name"] == chosen)
+    return {
+        "step": step, "effect": chosen, "params": new.params_report(chosen),
+        "criterion": {"kind": e_ch["criterion"], "cv_score_before": score(cur_cv),
+                      "cv_score_after": score(new_cv), "score_gain": e_ch["score_gain"],
+                      "score_gain_se": e_ch["score_gain_se"], "z_score": e_ch["z_score"],
+                      "cv_mse_before": cur_cv.mse, "cv_mse_after": new_cv.mse,
+                      "cv_nll_before": cur_cv.mean_nll, "cv_nll_after": new_cv.mean_nll,
+                      "nll_gain": e_ch["nll_gain"], "z": crit.z},
+        "rms_fit_before_ms": rms_finite(S.meas - predict(current, S)),
+        "rms_fit_after_ms": rms_finite(S.meas - predict(new, S)),
+        "rms_cv_before_ms": cur_cv.rms, "rms_cv_after_ms": new_cv.rms,
+        "rms_heldout_before_ms": heldout(current, cur_cv),
+        "rms_heldout_after_ms": heldout(new, new_cv),
+        "heldout": eval_name,
+        "candidates": entries,
+    }
+
+
+def _ablations(current: Model, cur_cv: CVResult, folds, crit, log) -> dict:
+    """``{'<effect>_ablation': {...} or None}`` for the effects with ablations: each way of
+    removing the effect from the final model, refitted and cross-validated, against it."""
+    out = {}
+    for eff in EFFECTS.values():
+        if not eff.has_ablation:
+            continue
+        res = {}
+        for label, edit in eff.ablations(current).items():
+            inits = []
+            for f in cur_cv.fits:
+                m = f.copy()
+                edit(m)
+                inits.append(m)
+            alt_cv = cross_validate(folds, inits)
+            g, se = gain(alt_cv, cur_cv, "mse")
+            res[label] = {eff.ablation_label_key: label, "cv_score": score(alt_cv),
+                          "cv_mse": alt_cv.mse, "cv_rms_ms": alt_cv.rms,
+                          eff.ablation_gain_key: g, "se": se,
+                          "significant": bool(g > crit.z * se)}
+        if res:
+            log(f"{eff.name} ablation (final model, {eff.ablation_label_key} replaced): "
+                + ", ".join(f"{k}: {eff.ablation_gain_key} {v[eff.ablation_gain_key]:+.3f}"
+                            f" +- {v['se']:.3f}" for k, v in res.items()))
+        out[f"{eff.name}_ablation"] = res or None
+    return out
+
+
+def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSettings,
+                        log=print) -> tuple[dict, Model, Model, CVResult]:
+    """The loop on prepared samples.
+
+    **Arguments:**
+
+    - `S`: the fitting samples (at least 2 sondes); `H`: an optional held-out set.
+    - `settings`: the :class:`LoopSettings`; `log`: a callable for progress lines.
+
+    **Returns:** `(report_core, final_model, baseline, final_cv)`: the steps, the final model
+    and the summary numbers of the report (``loop_seconds`` included), the models and the
+    final model's cross-validation.
+    """
+    settings.validate()
+    crit = settings.criterion
+    if S.n == 0 or len(S.sonde_ids) < 2:
+        raise LoopError(f"need at least 2 usable sondes to fit and cross-validate, got "
+                        f"{len(S.sonde_ids)}")
+    baseline, folds, counts = _setup(S, H, settings)
+    t0 = time.perf_counter()
+    cur_cv = cross_validate(folds, [baseline] * len(folds.items))
+    current = fit_model(baseline, S)
+    steps = []
+    eval_name = "holdout" if H is not None and H.n else "cross-validation"
+
+    def heldout(model, cv: CVResult):
+        return eval_rms(model, H) if eval_name == "holdout" else cv.rms
+
+    for step in range(1, crit.max_steps + 1):
+        entries, cands = _candidates(settings, current, cur_cv, folds, counts)
+        chosen = _choose(entries, cands, crit)
+        log(_step_line(step, cur_cv, entries))
+        if chosen is None:
+            steps.append({"step": step, "effect": None, "candidates": entries,
+                          "cv_score_current": score(cur_cv), "cv_mse_current": cur_cv.mse,
+                          "stopped": "no candidate is significant"})
+            break
+        new_cv = cands[chosen]
+        new = fit_model(current.with_effect(chosen), S)
+        rec = _step_record(step, chosen, entries, current, new, cur_cv, new_cv, S, crit,
+                           heldout, eval_name)
+        steps.append(rec)
+        log(f"  added {chosen}: {rec['params']}")
+        current, cur_cv = new, new_cv
+    else:
+        steps.append({"step": crit.max_steps + 1, "effect": None, "candidates": [],
+                      "stopped": f"max_steps = {crit.max_steps} reached"})
+    ablation = _ablations(current, cur_cv, folds, crit, log)
+    core = _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts)
+    core.update(ablation)
+    core["loop_seconds"] = time.perf_counter() - t0
+    return core, current, baseline, cur_cv
+
+
+def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
+    """The report's summary of a finished selection (before/after numbers, final model)."""
+    added = [s["effect"] for s in steps if s.get("effect")]
+    base_cv_rms = steps[0].get("rms_cv_before_ms") if added else cur_cv.rms
+    hold = eval_name == "holdout"
+    return {
+        "steps": steps,
+        "effects_added": added,
+        "final_model": {"density": current.density, "effects": {
+            n: current.params_report(n) for n in current.effects},
+            "noise": current.noise, "n_params": current.n_params(*counts)},
+        "heldout": eval_name,
+        "rms_before_ms": eval_rms(baseline, H) if hold else base_cv_rms,
+        "rms_after_ms": eval_rms(current, H) if hold else cur_cv.rms,
+        "rms_after_shared_only_ms": eval_rms(current, H, shared_only=True) if hold else None,
+        "rms_fit_before_ms": rms_finite(S.meas - predict(baseline, S)),
+        "rms_fit_after_ms": rms_finite(S.meas - predict(current, S)),
+        "rms_cv_before_ms": (steps[0]["rms_cv_before_ms"] if added else cur_cv.rms),
+        "rms_cv_after_ms": cur_cv.rms,
+        "mean_residual_before_ms": (mean_finite(H.meas - predict(baseline, H)) if hold
+                                    else mean_finite(S.meas - predict(baseline, S))),
+        "mean_residual_after_ms": (mean_finite(H.meas - predict_heldout(current, H)) if hold
+                                   else mean_finite(S.meas - cur_cv.pred)),
+        "w_profile": w_profile(current, S),
+        "drag_by_height": drag_by_height(current, S),
+    }

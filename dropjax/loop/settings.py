@@ -1,0 +1,77 @@
+"""Settings of a loop run, their checks, and the loop's error."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..simconfig import ConfigError
+from .effects import EFFECT_NAMES, EFFECTS, EffectSettings
+from .features import FeatureSettings
+
+__all__ = ["DENSITIES", "CriterionSettings", "LoopError", "LoopSettings"]
+
+DENSITIES = ("dry", "moist", "isa", "constant")
+
+
+class LoopError(ConfigError):
+    """The loop cannot run (no usable sonde, a bad setting); the message says why. A
+    ``dropjax.simconfig.ConfigError``, so that every app reports it the same way."""
+
+
+@dataclass(frozen=True)
+class CriterionSettings:
+    """The selection criterion (``docs/loop.md`` sec. 5)."""
+
+    folds: int = 5
+    z: float = 2.0
+    min_rel_gain: float = 0.01   # minimum mean log MSE ratio (1 % less squared error)
+    one_se: bool = True
+    seed: int = 0
+    max_steps: int = 10
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """Everything a loop run reads besides the data."""
+
+    features: FeatureSettings = FeatureSettings()
+    effects: EffectSettings = EffectSettings()
+    criterion: CriterionSettings = CriterionSettings()
+    base_density: str = "dry"
+    candidates: tuple = EFFECT_NAMES
+    horizontal: bool = True
+
+    def problems(self) -> list[str]:
+        """Every bad setting, named with its value (empty when all are good)."""
+        errs = []
+        if self.base_density not in DENSITIES:
+            errs.append(f"baseline.density = {self.base_density!r}: choose one of "
+                        f"{list(DENSITIES)}")
+        bad = [c for c in self.candidates if c not in EFFECTS]
+        if bad:
+            errs.append(f"candidates: unknown {bad}; known: {list(EFFECT_NAMES)}")
+        if not 0 < self.effects.layer_m <= 500:
+            errs.append(f"effects.layer_m = {self.effects.layer_m}: must be in (0, 500] m "
+                        "(the w_profile grid is at most 500 m)")
+        if self.criterion.folds < 2:
+            errs.append(f"criterion.folds = {self.criterion.folds}: need at least 2")
+        if self.criterion.z < 0:
+            errs.append(f"criterion.z = {self.criterion.z}: must be >= 0")
+        if self.effects.re_ref <= 0:
+            errs.append(f"effects.re_ref = {self.effects.re_ref}: must be > 0")
+        lo, hi = self.effects.pendulum_band_hz
+        if not 0 < lo < hi:
+            errs.append(f"effects.pendulum_band_hz = {self.effects.pendulum_band_hz}: need "
+                        "0 < low < high")
+        if self.features.block_s <= 0 or self.features.accel_window_s <= 0:
+            errs.append("samples.block_s and samples.accel_window_s must be > 0")
+        if self.effects.pendulum_window_s < 2 * self.features.block_s:
+            errs.append(f"effects.pendulum_window_s = {self.effects.pendulum_window_s} must be "
+                        f">= 2 * samples.block_s = {2 * self.features.block_s} (each window needs "
+                        "samples of both block parities)")
+        return errs
+
+    def validate(self) -> None:
+        """Raise :class:`LoopError` listing every bad setting (:meth:`problems`)."""
+        errs = self.problems()
+        if errs:
+            raise LoopError("; ".join(errs))
