@@ -1,14 +1,17 @@
 """Wind-tunnel aerodynamic coefficients and their interpolation in angle of attack.
 
 The tables (package data `dropjax/data/aero_{smooth,turbulent}.csv`, built by
-`scripts/build_aero_tables.py`, see that file and the README for how) hold, at
-31 angles from -75 to 75 deg, the drag, lift and torque coefficients of the
-whole system (body + parachute), of the body and of the parachute.
+`scripts/build_aero_tables.py` from the shapes of `dropjax/aero_ensemble.py`, see those
+files and the README for how) hold, at 31 angles from -75 to 75 deg, the drag, lift and
+torque coefficients of the whole system (body + parachute), of the body and of the parachute.
 
 Conventions (Li & Miller 2013, Eq. 1): CD = D / (q A), CL = L / (q A),
 CT = T / (q A l), q = rho V^2 / 2, V the relative wind speed, A = 0.0676 m^2,
 l = 0.2045 m. Positive alpha: the body's upstream end (the sonde) tilted to
 the tunnel's "up"; positive CL points "up"; CT < 0 for alpha > 0 is restoring.
+
+`load_table(ensemble=K)` gives member K of an ensemble of 30 other tables that meet the same
+statistics (`aero_ensemble.table_ensemble`), for robustness studies.
 
 Interpolation is a pure JAX function of the angle and of the table values, so it
 can be jitted, vmapped and differentiated with respect to both (the CD table is
@@ -103,20 +106,47 @@ def table_path(flow: str) -> Path:
     return Path(str(resources.files("dropjax") / "data" / f"aero_{flow}.csv"))
 
 
-def load_table(flow: str = "smooth", path: str | Path | None = None, dtype=None) -> AeroTable:
+def load_table(flow: str = "smooth", path: str | Path | None = None, dtype=None,
+               ensemble: int | None = None) -> AeroTable:
     """Load a coefficient table as an `AeroTable` (arrays, radians).
 
     **Arguments:**
     - `flow`: 'smooth' (drives the simulations, as in the paper) or 'turbulent'.
     - `path`: a CSV of the same layout instead of the packaged one.
     - `dtype`: array dtype (default: jax's default float).
+    - `ensemble`: member K of `aero_ensemble.table_ensemble(n=30, seed=0, flow=flow)`, tables
+      that all meet the paper's statistics (member 0 is the packaged table); not with `path`.
 
     **Returns:** `AeroTable` with whole-system CD and CT and body CL.
     """
-    cols = read_table_csv(path if path is not None else table_path(flow))
+    if ensemble is not None:
+        cols = ensemble_columns(flow, ensemble, path)
+    else:
+        cols = read_table_csv(path if path is not None else table_path(flow))
     arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     return AeroTable(alpha=arr(np.radians(cols["alpha_deg"])), cd=arr(cols["CD_system"]),
                      cl=arr(cols["CL_body"]), ct=arr(cols["CT_system"]))
+
+
+ENSEMBLE_SIZE = 30
+
+
+def ensemble_columns(flow: str, member: int, path=None) -> dict[str, np.ndarray]:
+    """Columns of member `member` of the default table ensemble (30 members, seed 0).
+
+    Raises `ValueError` naming `aero.table_ensemble` for a bad member or with a `path`.
+    """
+    if path is not None:
+        raise ValueError(f"aero.table_ensemble={member!r} cannot be combined with aero.table "
+                         f"(a CSV path, {path})")
+    if isinstance(member, bool) or not isinstance(member, (int, np.integer)) \
+            or not 0 <= member < ENSEMBLE_SIZE:
+        raise ValueError(f"aero.table_ensemble must be an integer in [0, {ENSEMBLE_SIZE - 1}], "
+                         f"got aero.table_ensemble={member!r}")
+    if flow not in FLOWS:
+        raise ValueError(f"aero.flow: unknown flow {flow!r}; choose one of {FLOWS}")
+    from .aero_ensemble import table_ensemble  # scipy; cached in-process (lru_cache)
+    return table_ensemble(ENSEMBLE_SIZE, 0, flow)[int(member)]
 
 
 def spline_second_derivatives(x: jax.Array, y: jax.Array) -> jax.Array:

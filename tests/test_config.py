@@ -81,6 +81,8 @@ def test_inertia_is_computed_from_geometry_and_mass():
     ("integrator.dt=0.25", r"integrator\.dt = 0\.25: too large for a stable RK4 step.*pitch"),
     ("integrator.save_dt=0.33", r"save_dt = 0\.33 is not a whole multiple"),
     ("model.name=rocket", r"model\.name = 'rocket': unknown"),
+    ("aero.table_ensemble=abc", r"aero\.table_ensemble = 'abc'"),
+    ("aero.table_ensemble=999", r"aero\.table_ensemble"),
     ("air.rho=nan", r"air\.rho = .*finite"),
     ("inertia.case=I9", r"inertia\.case = 'I9'"),
     ("ensemble.n_drops=2.5", r"ensemble\.n_drops = 2\.5"),
@@ -124,3 +126,14 @@ def test_release_times_outside_gridded_field_are_refused():
         build_simulation(_cfg(*base, "ensemble.t_last=50"), gridded_wind=grid)
     with pytest.raises(ConfigError, match=r"release\.z = 700\.0: above the wind field's top 605\.0"):
         build_simulation(_cfg(*base, "release.z=700"), gridded_wind=grid)
+
+
+def test_a_member_of_the_table_ensemble_is_flown():
+    sim = build_simulation(_cfg("aero.table_ensemble=3", "wind=loglaw"))
+    from dropjax import aero
+
+    np.testing.assert_array_equal(np.asarray(sim.params.aero.cd),
+                                  np.asarray(aero.load_table("smooth", ensemble=3).cd))
+    assert sim.meta["aero_table_ensemble"] == 3
+    base = build_simulation(_cfg("wind=loglaw"))
+    assert not np.array_equal(np.asarray(sim.params.aero.cd), np.asarray(base.params.aero.cd))

@@ -131,3 +131,109 @@ def test_low_frequency_indefiniteness_is_within_psd_tol():
     ratios = np.array(ratios)
     assert np.all(ratios > -CFG.psd_tol / 10)
     assert ratios[0] < 0 and np.all(ratios[3:] > 0)
+
+
+# --- the u-w co-spectrum's shape: Solari-Piccardo type (default) or Kaimal et al. (1972) ---
+
+KAIMAL = FieldConfig(cospectrum="kaimal")
+PK64 = params_from_config(KAIMAL, dtype="float64")
+
+
+def _kaimal_form(f):
+    return 14.0 * f / (1.0 + 9.6 * f) ** 2.4
+
+
+def test_kaimal_form_integrates_to_its_closed_form_and_has_its_slopes():
+    total = quad(lambda s: _kaimal_form(np.exp(s)), -40, 40, limit=400, epsrel=1e-12)[0]
+    assert total == pytest.approx(14.0 / (9.6 * 1.4), rel=1e-9)  # = 25/24
+    from dropjax.windfield.spectra import KAIMAL_TOTAL
+    assert KAIMAL_TOTAL == pytest.approx(25.0 / 24.0, rel=1e-14)
+    slope = lambda f: (np.log(_kaimal_form(f * 1.01)) - np.log(_kaimal_form(f))) / np.log(1.01)
+    assert slope(1e-6) == pytest.approx(1.0, abs=1e-4)
+    # f Co -> f^(1 - 2.4) = f^-1.4, i.e. Co ~ n^-2.4: the fit's asymptote, within 0.07 of
+    # Kaimal's inertial-range -4/3 (Co ~ n^-7/3)
+    assert slope(1e6) == pytest.approx(-1.4, abs=1e-4)
+    assert abs(slope(1e6) - (-4.0 / 3.0)) < 0.07
+    # the solari_piccardo tail: f Co ~ f^-8/3 (Co ~ n^-11/3)
+    prof = profiles(P64, jnp.asarray([50.0]))
+    from dropjax.windfield import point_spectra
+    co = lambda n: float(point_spectra(P64, jnp.asarray([50.0]), jnp.asarray([n]), prof)[3][0, 0])
+    sp = (np.log(-1.01e3 * co(1.01e3)) - np.log(-1e3 * co(1e3))) / np.log(1.01)
+    assert sp == pytest.approx(-8.0 / 3.0, abs=1e-3)
+
+
+def _co(p, z, n):
+    from dropjax.windfield import point_spectra
+    zz = jnp.asarray([z])
+    return float(point_spectra(p, zz, jnp.asarray([n]), profiles(p, zz))[3][0, 0])
+
+
+def _flux(p, z, lo=-25.0, hi=14.0):
+    return quad(lambda s: np.exp(s) * _co(p, z, np.exp(s)), lo, hi, limit=800, epsrel=1e-10)[0]
+
+
+@pytest.mark.parametrize("z", [5.0, 50.0, 600.0])
+def test_both_cospectra_integrate_to_the_esdu_flux(z):
+    uw = float(profiles(P64, jnp.asarray([z]))["uw"][0])
+    assert _flux(P64, z) == pytest.approx(uw, rel=1e-5)
+    assert _flux(PK64, z) == pytest.approx(uw, rel=1e-6)
+    # Kaimal's shape: -n Co / u*^2 = 14 f / (1 + 9.6 f)^2.4 up to the ESDU flux factor
+    speed = float(profiles(P64, jnp.asarray([z]))["U"][0])
+    for f in (0.01, 0.1, 1.0):
+        n = f * speed / z
+        got = -n * _co(PK64, z, n) / (-uw * 24.0 / 25.0)
+        assert got == pytest.approx(_kaimal_form(f), rel=1e-9)
+
+
+def test_kaimal_puts_more_flux_above_0p2_hz():
+    fr = {}
+    for name, p in (("solari_piccardo", P64), ("kaimal", PK64)):
+        fr[name] = _flux(p, 50.0, lo=np.log(0.2)) / _flux(p, 50.0)
+    # 1.4 % vs 14.8 % of <u'w'> at 50 m lies above 0.2 Hz
+    assert fr["solari_piccardo"] == pytest.approx(0.0138, abs=0.001)
+    assert fr["kaimal"] == pytest.approx(0.148, abs=0.002)
+    assert fr["kaimal"] > 5 * fr["solari_piccardo"]
+
+
+def test_kaimal_point_coherence_is_valid_and_autospectra_unchanged():
+    from dropjax.windfield import point_spectra
+    z = jnp.asarray(heights(KAIMAL))
+    n = jnp.asarray(np.logspace(-5, np.log10(5.0), 400))
+    sk = point_spectra(PK64, z, n)
+    ss = point_spectra(P64, z, n)
+    for a, b in zip(sk[:3], ss[:3]):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    gamma = np.abs(np.asarray(sk[3])) / np.sqrt(np.asarray(sk[0] * sk[2]))
+    assert gamma.max() < 0.96 and np.all(np.asarray(sk[3]) < 0)
+
+
+def test_cospectrum_setting_validates_composes_and_keeps_default_cache_keys():
+    import dataclasses
+    import hashlib
+    import json
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from dropjax.windfield import config_key
+    from dropjax.windfield.cache import _NOT_IN_KEY
+    from dropjax.windfield.generate import ALGORITHM_VERSION
+    with pytest.raises(ValueError, match=r"FieldConfig\.cospectrum.*cospectrum='von_karman'"):
+        FieldConfig(nt=1024, cospectrum="von_karman")
+    base = FieldConfig(nt=1024)
+    assert "cospectrum" not in base.to_dict() and FieldConfig(**base.to_dict()) == base
+    # the key of a default config is the one computed before the option existed
+    d = {k: v for k, v in dataclasses.asdict(base).items()
+         if k not in _NOT_IN_KEY and k != "cospectrum"}
+    d["decay"] = list(base.decay)
+    d["algorithm_version"] = ALGORITHM_VERSION
+    assert config_key(base) == hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+    kai = base.replace(cospectrum="kaimal")
+    assert config_key(kai) != config_key(base) and FieldConfig(**kai.to_dict()) == kai
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    with initialize_config_dir(config_dir=str(configs), version_base=None):
+        node = compose(overrides=["+field=small", "++field.cospectrum=kaimal"])
+    cfg = instantiate(node.field, _convert_="all")
+    assert cfg.cospectrum == "kaimal" and params_from_config(cfg).kaimal == 1.0
+    assert params_from_config(base).kaimal == 0.0

@@ -2,3 +2,4 @@
 flow: turbulent
 interp: cubic
 table: null
+table_ensemble: null  # K: member K of the table ensemble (dropjax/aero_ensemble.py; 0 = the shipped table)

@@ -12,6 +12,7 @@ latitude: 15.0
 decay: [10.0, 6.5, 3.0]
 decay_uw: null
 cospec_a: 0.4
+cospectrum: solari_piccardo   # solari_piccardo (default, an assumption: docs/windfield.md) | kaimal
 method: fast
 seed: 0
 dtype: float32

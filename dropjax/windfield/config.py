@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 METHODS = ("pod", "fast")
+COSPECTRA = ("solari_piccardo", "kaimal")
 DTYPES = ("float32", "float64")
 EARTH_OMEGA = 7.2921e-5  # rad/s
 
@@ -37,7 +38,12 @@ class FieldConfig:
     - `decay`: Davenport coherence decays (C_u, C_v, C_w), coh = exp(-C f dz / U_mean).
     - `decay_uw`: decay of the u-w cross-coherence between heights; `None` means
       (C_u + C_w) / 2, i.e. the geometric mean of the u and w coherences.
-    - `cospec_a`: coefficient a of the u-w point coherence gamma0 / (1 + a (f L_u / U)^2).
+    - `cospec_a`: coefficient a of the u-w point coherence gamma0 / (1 + a (f L_u / U)^2)
+      (Solari-Piccardo co-spectrum only).
+    - `cospectrum`: shape of the u-w co-spectrum, both scaled to the ESDU flux <u'w'>:
+      `"solari_piccardo"` (default; Solari & Piccardo 2001 type point coherence, an assumption:
+      its source could not be checked here; tail n^-11/3) or `"kaimal"` (Kaimal et al. 1972,
+      -n Co / u*^2 = 14 f / (1 + 9.6 f)^2.4, f = n z / U; tail n^-2.4). See `spectra.py`.
     - `method`: `"pod"` (eigendecomposition at every frequency, the paper's method) or
       `"fast"` (Cholesky factors, exact at low frequencies and at anchors, interpolated
       in log-frequency between anchors).
@@ -71,6 +77,7 @@ class FieldConfig:
     decay: tuple = (10.0, 6.5, 3.0)
     decay_uw: float | None = None
     cospec_a: float = 0.4
+    cospectrum: str = "solari_piccardo"
     method: str = "pod"
     seed: int = 0
     dtype: str = "float32"
@@ -110,6 +117,8 @@ class FieldConfig:
             _bad("decay_uw", self.decay_uw, "> 0 or None")
         if not 0.0 < abs(self.latitude) <= 90.0:
             _bad("latitude", self.latitude, "in (0, 90] degrees in magnitude")
+        if self.cospectrum not in COSPECTRA:
+            _bad("cospectrum", self.cospectrum, f"one of {COSPECTRA}")
         if self.method not in METHODS:
             _bad("method", self.method, f"one of {METHODS}")
         if self.dtype not in DTYPES:
@@ -145,9 +154,16 @@ class FieldConfig:
         return self.nt // 2 - 1
 
     def to_dict(self) -> dict:
-        """The settings as a plain JSON-serialisable dict."""
+        """The settings as a plain JSON-serialisable dict.
+
+        `cospectrum` is left out at its default ("solari_piccardo"), so that the cache key
+        (`cache.config_key` hashes this dict) and the file attributes of every config from
+        before the option are unchanged; `FieldConfig(**d)` restores the default.
+        """
         d = dataclasses.asdict(self)
         d["decay"] = list(self.decay)
+        if d["cospectrum"] == COSPECTRA[0]:
+            del d["cospectrum"]
         return d
 
     def to_json(self) -> str:

@@ -18,10 +18,22 @@ Von Karman (1948) spectra in ESDU's form, x = n xL / U:
 n S_u / sigma_u^2 = 4 x / (1 + 70.8 x^2)^(5/6),
 n S_v,w / sigma^2 = 4 x (1 + 755.2 x^2) / (1 + 283.2 x^2)^(11/6).
 
-u-w co-spectrum from a point coherence of the Solari & Piccardo (2001) type,
-Co_uw = Gamma sqrt(S_u S_w), Gamma = gamma0(z) / (1 + a (n xL_u / U)^2), with gamma0(z) set so
-that the integral of Co_uw over all frequencies equals the ESDU <u'w'>. S_uv = S_vw = 0 (mean wind
-along x, lateral symmetry).
+u-w co-spectrum, `FieldConfig.cospectrum` (S_uv = S_vw = 0: mean wind along x, lateral symmetry);
+both are scaled at each height so that the integral of Co_uw over all frequencies is the ESDU
+<u'w'>, so only the shape in frequency differs:
+
+- `solari_piccardo` (default; an assumption: the form and a = 0.4 are from memory of Solari &
+  Piccardo 2001, whose paper could not be checked here): a point coherence,
+  Co_uw = Gamma sqrt(S_u S_w), Gamma = gamma0(z) / (1 + a (n xL_u / U)^2), gamma0(z) from the
+  flux. Its tail falls as n^-11/3 (n^-5/3 of sqrt(S_u S_w) times n^-2).
+- `kaimal`: Kaimal et al. (1972, QJRMS 98, 563), neutral surface layer,
+  -n Co_uw / u*^2 = 14 f / (1 + 9.6 f)^2.4, f = n z / U, whose integral over all n is
+  u*^2 14 / (9.6 x 1.4) = (25/24) u*^2; we use Co_uw = <u'w'>_ESDU (24/25) 14 (z/U) /
+  (1 + 9.6 f)^2.4. Its tail falls as n^-2.4 (Kaimal's inertial-range law is n^-7/3). Form and
+  constants as in public implementations, e.g. `Suw = -14*fr/(1+9.6*fr)**(2.4)` times u*^2/f,
+  fr = f z/U (github.com/FM-Ahmed/Wind-and-waves, Wind/KaimalModel.py), and the reference curve
+  `14 n (1 + 9.6 n)^-2.4` of n|Co_uw|/u*^2 in E. Cheynet's `fit_and_plot_spectra.m` (Cheynet et
+  al. 2018, BLM 169, 429; the repository of that file was not identified here).
 """
 from __future__ import annotations
 
@@ -31,6 +43,7 @@ import jax
 import jax.numpy as jnp
 
 KAPPA = 0.4  # von Karman constant
+KAIMAL_TOTAL = 14.0 / (9.6 * 1.4)  # integral of 14 f / (1 + 9.6 f)^2.4 over ln f (= 25/24)
 
 
 class SpectralParams(NamedTuple):
@@ -39,6 +52,8 @@ class SpectralParams(NamedTuple):
     - `ustar`: friction velocity, m/s.   - `z0`: roughness length, m.
     - `coriolis`: Coriolis parameter f, 1/s.   - `decay`: (3,) Davenport decays C_u, C_v, C_w.
     - `decay_uw`: decay of the u-w cross-coherence.   - `cospec_a`: u-w point-coherence coefficient.
+    - `kaimal`: 1.0 selects Kaimal's u-w co-spectrum, 0.0 (default) the Solari-Piccardo type
+      (a switch, not a weight: values other than 0 and 1 mean 0 below 0.5 and 1 above).
     """
 
     ustar: jnp.ndarray
@@ -47,6 +62,7 @@ class SpectralParams(NamedTuple):
     decay: jnp.ndarray
     decay_uw: jnp.ndarray
     cospec_a: jnp.ndarray
+    kaimal: jnp.ndarray | float = 0.0
 
 
 def params_from_config(cfg, dtype=None) -> SpectralParams:
@@ -54,8 +70,9 @@ def params_from_config(cfg, dtype=None) -> SpectralParams:
     dtype = dtype or cfg.dtype
     duw = cfg.decay_uw if cfg.decay_uw is not None else 0.5 * (cfg.decay[0] + cfg.decay[2])
     a = lambda x: jnp.asarray(x, dtype=dtype)
+    kaimal = 1.0 if getattr(cfg, "cospectrum", "solari_piccardo") == "kaimal" else 0.0
     return SpectralParams(a(cfg.ustar), a(cfg.z0), a(cfg.coriolis), a(cfg.decay), a(duw),
-                          a(cfg.cospec_a))
+                          a(cfg.cospec_a), a(kaimal))
 
 
 def log_law(z, ustar, z0):
@@ -106,12 +123,26 @@ def _uw_shape(n, prof, a):
     return jnp.sqrt(su * sw) / (1.0 + a * (n * prof["L_u"] / prof["U"]) ** 2)
 
 
+def kaimal_uw(n, z, speed, uw):
+    """Kaimal et al. (1972) u-w co-spectrum scaled to the flux `uw`, (m/s)^2/Hz.
+
+    **Arguments:** `n` frequencies (Hz), `z` heights (m), `speed` mean wind U(z) (m/s), `uw` the
+    flux <u'w'> (m^2/s^2) it integrates to over 0 < n < infinity.
+
+    **Returns:** Co_uw = uw 14 (z/U) / (1 + 9.6 n z/U)^2.4 / (25/24), i.e. -n Co_uw / u*^2 =
+    14 f / (1 + 9.6 f)^2.4 when uw = -(25/24) u*^2.
+    """
+    tz = z / speed
+    return uw * (14.0 / KAIMAL_TOTAL) * tz / (1.0 + 9.6 * n * tz) ** 2.4
+
+
 @jax.jit
 def profiles(params: SpectralParams, z) -> dict:
     """Mean speed, ESDU statistics and the u-w normalisation gamma0 at heights `z`.
 
     gamma0(z) = <u'w'>_ESDU / integral of sqrt(S_u S_w) / (1 + a (n L_u/U)^2) dn, integrated by
-    the trapezoid rule in ln(n) over 12 decades around U / L_w (relative error < 1e-6).
+    the trapezoid rule in ln(n) over 12 decades around U / L_w (relative error < 1e-6); the
+    Solari-Piccardo normalisation (`kaimal_uw` is normalised in closed form).
 
     **Returns:** the dict of `esdu85020` plus `U` and `gamma0`.
     """
@@ -129,6 +160,9 @@ def profiles(params: SpectralParams, z) -> dict:
 def point_spectra(params: SpectralParams, z, n, prof=None):
     """Auto-spectra and u-w co-spectrum at frequencies `n` (nf,) and heights `z` (nz,).
 
+    `params.kaimal` selects the co-spectrum's shape (see the module docstring); both integrate
+    to the ESDU <u'w'>.
+
     **Returns:** `(S_uu, S_vv, S_ww, Co_uw)`, each (nf, nz).
     """
     prof = profiles(params, z) if prof is None else prof
@@ -137,4 +171,6 @@ def point_spectra(params: SpectralParams, z, n, prof=None):
     svv = von_karman_vw(nn, prof["sigma_v"], prof["L_v"], prof["U"])
     sww = von_karman_vw(nn, prof["sigma_w"], prof["L_w"], prof["U"])
     co = prof["gamma0"] * _uw_shape(nn, prof, params.cospec_a)
+    co_k = kaimal_uw(nn, z[None, :], prof["U"], prof["uw"])
+    co = jnp.where(jnp.asarray(params.kaimal) > 0.5, co_k, co)
     return suu, svv, sww, co

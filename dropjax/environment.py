@@ -1,0 +1,183 @@
+"""The world a config asks for, built and checked before any work: the air, the drag law,
+the wind (analytic, gridded, gusts or a measured sounding) and a measured release.
+
+Functions take a `validate.Checker` and record each bad setting there (named with its value)
+instead of raising, so `simconfig.build_simulation` reports them all at once.
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import air as air_mod
+from . import atmosphere as atm
+from . import constants as C
+from . import fall
+from . import wind as wind_mod
+from .validate import Checker, lookup
+
+__all__ = ["DRAG_LAWS", "density_at", "viscosity_at", "read_sounding", "measured_release",
+           "build_air", "build_drag_law", "build_wind", "gust_settings", "gust_field",
+           "tree_cast"]
+
+DRAG_LAWS = ("paper", "aspen", "fitted")
+
+
+def density_at(air, z):
+    """rho of any air at NumPy heights z (outside jit, for checks and metadata)."""
+    return np.asarray(air.density(jnp.asarray(z)) + 0.0 * jnp.asarray(z))
+
+
+def viscosity_at(air, z):
+    """mu of any air at NumPy heights z (outside jit)."""
+    return np.asarray(air.viscosity(jnp.asarray(z)) + 0.0 * jnp.asarray(z))
+
+
+def read_sounding(ck: Checker, key: str, path):
+    """The measured file of `air.file` / `wind.file`, through the readers, or None (error
+    recorded, naming the setting)."""
+    from . import io
+
+    if path in (None, "", "???"):
+        ck.errors.append(f"{key} = {path!r}: give the measured sonde file (ASPEN QC or AVAPS D)")
+        return None
+    try:
+        return _read_one_file(path)
+    except (io.SondeFileError, ValueError, IndexError) as err:
+        ck.errors.append(f"{key} = {path}: {getattr(err, 'reason', err)}")
+        return None
+
+
+def _read_one_file(path):
+    from . import io
+
+    res = io.read_batch(str(path), mixed="keep")
+    if res.errors:
+        raise res.errors[0]
+    if not res.sondes:
+        raise ValueError("no sonde file found there")
+    return res.sondes[0]
+
+
+def measured_release(ck: Checker, cfg: dict):
+    """The free fall of `wind.file` (`sounding.measured_fall`): where and how fast the
+    measured sonde starts, and how long it falls."""
+    from .sounding import SoundingError, measured_fall
+
+    ds = read_sounding(ck, "wind.file", lookup(cfg, "wind.file"))
+    if ds is None:
+        return None
+    try:
+        return measured_fall(ds)
+    except SoundingError as err:
+        ck.errors.append(f"wind.file = {lookup(cfg, 'wind.file')}: {err.reason}")
+        return None
+
+
+def build_air(ck: Checker, cfg: dict, kind: str, dtype):
+    """`air.kind`: 'constant' (air.rho, air.mu), 'isa', or 'sounding' (air.file, air.humidity,
+    air.dz)."""
+    f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    if kind == "constant":
+        rho = ck.number("air.rho", C.RHO_TUNNEL)
+        mu = ck.number("air.mu", float(atm.sutherland_mu(288.15)))
+        return air_mod.ConstantAir(rho=f(rho), mu=f(mu))
+    if kind == "isa":
+        return air_mod.StandardAir()
+    if kind == "sounding":
+        from .sounding import FallSettings, profile_air
+
+        hum = ck.choice("air.humidity", ("dry", "moist"), "dry")
+        dz = ck.number("air.dz", 10.0)
+        ds = read_sounding(ck, "air.file", lookup(cfg, "air.file"))
+        if ds is None or hum not in ("dry", "moist") or not dz > 0:
+            return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
+        try:
+            return profile_air(ds, FallSettings(dz=dz, humidity=hum), dtype=dtype)
+        except ValueError as err:
+            ck.errors.append(f"air.file = {lookup(cfg, 'air.file')}: {err}")
+    return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
+
+
+def build_drag_law(ck: Checker, cfg: dict, dtype):
+    """`drag_law.kind`: 'paper' / 'aspen' (constant CD: drag_law.cd_scale, drag_law.beta = 0
+    by default), or 'fitted' (drag_law.file, a `drag_law.yaml`; drag_law.sonde_type picks the
+    law of one type). None when the group is absent (the paper's law)."""
+    kind = lookup(cfg, "drag_law.kind")
+    if kind is None:
+        return None
+    kind = ck.choice("drag_law.kind", DRAG_LAWS)
+    re_ref = ck.number("drag_law.re_ref", fall.RE_REF)
+    if kind in ("paper", "aspen"):
+        scale = ck.number("drag_law.cd_scale", 1.0)
+        beta = ck.number("drag_law.beta", 0.0, positive=False)
+        return fall.DragLaw.make(scale, beta, re_ref, dtype=dtype)
+    if kind == "fitted":
+        path = lookup(cfg, "drag_law.file")
+        if path in (None, "", "???"):
+            ck.errors.append("drag_law.file = None: drag_law=fitted needs the drag_law.yaml "
+                             "that dropjax-loop or dropjax-calibrate target=drag_law wrote")
+            return None
+        try:
+            return fall.DragLawFile.read(path).law(lookup(cfg, "drag_law.sonde_type"), dtype=dtype)
+        except fall.DragLawError as err:
+            ck.errors.append(str(err))
+    return None
+
+
+def build_wind(ck: Checker, cfg: dict, kind: str, gridded, arr):
+    inf = (-math.inf, math.inf)
+    if kind == "loglaw":
+        return wind_mod.LogLawWind(ustar=arr(ck.number("wind.ustar", 1.7)),
+                                   z0=arr(ck.number("wind.z0", 0.03))), inf
+    if kind == "uniform":
+        uvw = [ck.number(f"wind.{c}", 0.0, positive=False) for c in "uvw"]
+        return wind_mod.UniformWind(uvw=arr(uvw)), inf
+    if kind == "shear":
+        return wind_mod.LinearShearWind(u0=arr(ck.number("wind.u0", 10.0, positive=False)),
+                                        shear=arr(ck.number("wind.shear", 0.05, positive=False))), inf
+    if kind == "sounding":
+        from .sounding import FallSettings, profile_wind
+
+        ds = read_sounding(ck, "wind.file", lookup(cfg, "wind.file"))
+        w = ck.choice("wind.w", ("none", "aspen"), "none")
+        if ds is None or w not in ("none", "aspen"):
+            return None, inf
+        wz = lookup(cfg, "wind.dz", 10.0)
+        return profile_wind(ds, FallSettings(dz=float(wz)), w=w, dtype=arr(0.0).dtype), inf
+    if kind in ("gridded", "gusts"):
+        if gridded is None:
+            ck.errors.append("wind.kind = 'gridded': no wind field was given")
+            return None, inf
+        g = tree_cast(gridded, arr)
+        return g, g.time_range
+    return None, inf
+
+
+def gust_settings(ck: Checker) -> dict:
+    """The settings of `wind.kind = gusts` (`wind.gust_wind`'s), checked with the others."""
+    out = {k: ck.number(f"wind.{k}", d, allow_zero=True) for k, d in
+           (("ustar", 1.7), ("z0", 0.03), ("sigma_u", 3.0), ("sigma_v", 2.0), ("sigma_w", 1.5))}
+    out["seed"] = ck.number("wind.seed", 0, allow_zero=True)
+    return out
+
+
+def gust_field(ck: Checker, cfg: dict, settings: dict, duration: float, z_rel: float, dtype):
+    """`wind.gust_wind` from t = 0 to the last release plus the fall (+10 s), up to the
+    release height (whole 5 m levels)."""
+    t_last = lookup(cfg, "ensemble.t_last")
+    t_hi = (ck.number("ensemble.t_last", positive=False) if t_last is not None else
+            ck.number("ensemble.t_first", 0.0, positive=False) + 3600.0) + duration
+    if not math.isfinite(t_hi):
+        return None  # the error is recorded
+    kw = {k: v for k, v in settings.items() if k != "seed"}
+    return wind_mod.gust_wind(t_end=math.ceil(t_hi + 10.0), z_top=5.0 * math.ceil(z_rel / 5.0),
+                              seed=int(settings["seed"]), dtype=jnp.dtype(dtype), **kw)
+
+
+def tree_cast(tree, arr):
+    """Cast every leaf of a pytree with `arr` (dtype conversion)."""
+    return jax.tree_util.tree_map(arr, tree)
