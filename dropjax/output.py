@@ -74,6 +74,15 @@ def atomic_write(path: str | Path, write) -> Path:
     return path
 
 
+def save_figure(fig, path, dpi: int = 110) -> str:
+    """Save a matplotlib figure as PNG atomically and close it; returns the path."""
+    import matplotlib.pyplot as plt
+
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
+    plt.close(fig)
+    return str(path)
+
+
 def write_atomic(ds: xr.Dataset, path: str | Path) -> Path:
     """Write `ds` to netCDF at `path` via a temporary file in the same folder."""
     return atomic_write(path, ds.to_netcdf)

@@ -23,7 +23,7 @@ from . import air as air_mod
 from . import atmosphere as atm
 from . import wind as wind_mod
 
-__all__ = ["FallSettings", "MeasuredFall", "measured_fall", "profile_air", "profile_wind",
+__all__ = ["FallSettings", "MeasuredFall", "measured_fall", "fall_model_settings", "profile_air", "profile_wind",
            "local_xy", "SoundingError"]
 
 EARTH_RADIUS = 6371000.0  # m, mean radius (local east/north offsets from lat/lon)
@@ -95,16 +95,24 @@ def local_xy(lat, lon, lat0, lon0):
     return x, y
 
 
-def measured_fall(ds, settings: FallSettings = FallSettings()) -> MeasuredFall:
-    """The free-fall samples of one sonde dataset; raises `SoundingError` when there are too
-    few, or when the file has no fall-model settings (m, A, CD)."""
+def fall_model_settings(ds, error=None):
+    """`(source, mass, area, cd)` of a sonde dataset; `error` (default `SoundingError`) is
+    raised, naming the values, when the file has none (D files: give `sonde_params`)."""
     a = ds.attrs
     src = str(a.get("source_file", "") or a.get("sonde_id", "?"))
     m, area, cd = (float(a.get(k, np.nan)) for k in ("mass_kg", "chute_area_m2", "drag_coef"))
     if not all(np.isfinite(v) and v > 0 for v in (m, area, cd)):
-        raise SoundingError(src, f"no fall-model settings: mass_kg={m}, chute_area_m2={area}, "
-                                 f"drag_coef={cd} (D files: give the sonde's settings)",
-                            "no_sonde_params")
+        raise (error or SoundingError)(
+            src, f"no fall-model settings: mass_kg={m}, chute_area_m2={area}, drag_coef={cd} "
+                 "(D files: give sonde_params)", "no_sonde_params")
+    return src, m, area, cd
+
+
+def measured_fall(ds, settings: FallSettings = FallSettings()) -> MeasuredFall:
+    """The free-fall samples of one sonde dataset; raises `SoundingError` when there are too
+    few, or when the file has no fall-model settings (m, A, CD)."""
+    a = ds.attrs
+    src, m, area, cd = fall_model_settings(ds)
     t = np.asarray(ds["time"].values, dtype=np.float64)
     z = heights(ds)
     vz = _col(ds, "vz")

@@ -91,19 +91,6 @@ def settings(cfg) -> dict:
             "margin": margin, "dtype": prec, "sonde_params": sp}
 
 
-def apply_sonde_params(datasets, sp: dict) -> None:
-    """Give files without fall-model settings (D files) the configured m, A, CD and the
-    sonde type they imply."""
-    from dropjax import io
-
-    for ds in datasets:
-        if not all(float(ds.attrs.get(x, float("nan"))) > 0 for x in sp):
-            ds.attrs.update({x: float(v) for x, v in sp.items()})
-            ds.attrs["sonde_params_source"] = "sonde_params setting"
-            ds.attrs["sonde_type"] = io.classify_sonde_type(float(sp["mass_kg"]),
-                                                            float(sp["chute_area_m2"]))
-
-
 def _law_name(cfg) -> str:
     k = cfg.drag_law.kind
     return f"fitted ({cfg.drag_law.file})" if k == "fitted" else str(k)
@@ -128,7 +115,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     batch_read = io.read_batch(_source(cfg.data), kind=str(cfg.kind), mixed="keep")
     rejected = [(e.path, e.reason, e.code) for e in batch_read.errors]
     if st["sonde_params"] is not None:
-        apply_sonde_params(batch_read.sondes, st["sonde_params"])
+        io.apply_sonde_params(batch_read.sondes, st["sonde_params"])
     try:
         batch = build_batch(batch_read.sondes, model=st["model"], settings=st["fall"],
                             wind_w=str(cfg.wind_w), dt=st["dt"], save_dt=st["save_dt"],

@@ -95,12 +95,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
                 for e in batch.errors]
     rows, sondes = [], []
     folder = out_dir / str(cfg.output.folder)
+    if sp is not None:
+        io.apply_sonde_params(batch.sondes, sp)
     for k, ds in enumerate(batch.sondes):
-        if sp is not None and not all(float(ds.attrs.get(x, float("nan"))) > 0 for x in sp):
-            ds.attrs.update({x: float(v) for x, v in sp.items()})
-            ds.attrs["sonde_params_source"] = "sonde_params setting"
-            ds.attrs["sonde_type"] = io.classify_sonde_type(float(sp["mass_kg"]),
-                                                            float(sp["chute_area_m2"]))
         typ = str(ds.attrs.get("sonde_type", ""))
         try:
             the_law, cov = _law_of(law, typ)

@@ -16,7 +16,7 @@ vx, vy, vz, w_aspen, lat, lon, z_geopotential``, attributes) is described in
 """
 from .aspen_qc import read_qc, write_aspen_qc_like
 from .avaps_d import D_COLUMNS, find_release, is_avaps_d_name, read_avaps_d
-from .batch import BatchResult, find_sonde_files, read_batch, sonde_type_key
+from .batch import BatchResult, apply_sonde_params, find_sonde_files, read_batch, sonde_type_key
 from .common import (
     LAYOUT_VARIABLES,
     SONDE_TYPES,
@@ -30,6 +30,7 @@ __all__ = [
     "read_qc",
     "read_avaps_d",
     "read_batch",
+    "apply_sonde_params",
     "BatchResult",
     "SondeFileError",
     "write_aspen_qc_like",

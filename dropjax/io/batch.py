@@ -13,7 +13,8 @@ from .aspen_qc import read_qc
 from .avaps_d import is_avaps_d_name, read_avaps_d
 from .common import SondeFileError
 
-__all__ = ["BatchResult", "read_batch", "find_sonde_files", "sonde_type_key"]
+__all__ = ["BatchResult", "read_batch", "find_sonde_files", "sonde_type_key",
+           "apply_sonde_params"]
 
 
 @dataclass
@@ -177,3 +178,17 @@ def read_batch(
         if key[1] and others:
             ds.attrs["shares_sonde_id_with"] = ",".join(others)
     return result
+
+
+def apply_sonde_params(datasets, sonde_params: dict) -> None:
+    """Give the datasets without fall-model settings (AVAPS D files carry none) the
+    configured `sonde_params` (`mass_kg`, `chute_area_m2`, `drag_coef`) and the sonde type
+    they imply; files with their own settings keep them."""
+    from .common import classify_sonde_type
+
+    for ds in datasets:
+        if not all(float(ds.attrs.get(k, np.nan)) > 0 for k in sonde_params):
+            ds.attrs.update({k: float(v) for k, v in sonde_params.items()})
+            ds.attrs["sonde_params_source"] = "sonde_params setting"
+            ds.attrs["sonde_type"] = classify_sonde_type(float(sonde_params["mass_kg"]),
+                                                         float(sonde_params["chute_area_m2"]))

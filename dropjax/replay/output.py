@@ -79,7 +79,7 @@ def figures(result: dict, out_dir, title: str, baseline: dict | None = None) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..output import atomic_write
+    from ..output import save_figure
 
     out_dir = Path(out_dir) / "figures"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -106,9 +106,7 @@ def figures(result: dict, out_dir, title: str, baseline: dict | None = None) -> 
     fig.suptitle(f"measured vs simulated fall speed: {title}", fontsize=9)
     fig.tight_layout()
     p = out_dir / "vz_profiles.png"
-    atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(save_figure(fig, p))
 
     fig, ax = plt.subplots(figsize=(4.5, 5.5))
     runs = [(title, result)] + ([(baseline["drag_law"], baseline)] if baseline else [])
@@ -137,7 +135,5 @@ def figures(result: dict, out_dir, title: str, baseline: dict | None = None) -> 
     ax.grid(alpha=0.3)
     fig.tight_layout()
     p = out_dir / "residual_by_height.png"
-    atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(save_figure(fig, p))
     return paths

@@ -117,7 +117,7 @@ def figures(rows: list[dict], table: list[dict], out_dir) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..output import atomic_write
+    from ..output import save_figure
 
     fig_dir = Path(out_dir) / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -138,9 +138,7 @@ def figures(rows: list[dict], table: list[dict], out_dir) -> list[str]:
         ax.grid(alpha=0.3)
         fig.tight_layout()
         p = fig_dir / f"w_{name.replace('.nc', '').replace('.', '_')}.png"
-        atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
-        plt.close(fig)
-        paths.append(str(p))
+        paths.append(save_figure(fig, p, dpi=100))
     fig, ax = plt.subplots(figsize=(4.5, 6))
     zc = np.array([0.5 * (b["z_bottom_m"] + b["z_top_m"]) for b in table]) / 1000.0
     for k, m in enumerate(W_METHODS):
@@ -155,7 +153,5 @@ def figures(rows: list[dict], table: list[dict], out_dir) -> list[str]:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     p = fig_dir / "w_batch_mean.png"
-    atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(save_figure(fig, p))
     return paths

@@ -30,7 +30,7 @@ import numpy as np
 from .. import fall
 from ..atmosphere import R_DRY_ASPEN_QC, rho_dry, rho_moist, sutherland_mu
 from ..constants import G
-from ..sounding import heights
+from ..sounding import fall_model_settings, heights
 from .derivatives import derivative_noise_gain, smooth_and_derivative
 
 __all__ = ["RetrieveSettings", "W_METHODS", "U_METHODS", "retrieve_sonde", "RetrievalError"]
@@ -95,12 +95,7 @@ def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
     Raises `RetrievalError` (no fall-model settings, too few samples)."""
     st = settings
     a = ds.attrs
-    src = str(a.get("source_file", "") or a.get("sonde_id", "?"))
-    m, area, cd = (float(a.get(k, np.nan)) for k in ("mass_kg", "chute_area_m2", "drag_coef"))
-    if not all(np.isfinite(x) and x > 0 for x in (m, area, cd)):
-        raise RetrievalError(src, f"no fall-model settings: mass_kg={m}, chute_area_m2={area}, "
-                                  f"drag_coef={cd} (D files: give sonde_params)",
-                             "no_sonde_params")
+    src, m, area, cd = fall_model_settings(ds, RetrievalError)
     t = np.asarray(ds["time"].values, float)
     z, p, T, vz = heights(ds), _col(ds, "p"), _col(ds, "T"), _col(ds, "vz")
     rh = np.clip(np.where(np.isfinite(_col(ds, "rh")), _col(ds, "rh"), 0.0), 0.0, 1.0)
