@@ -63,7 +63,7 @@ def retrieve_all(traj, phys: dict, horizontal_derivatives: str = "true", filter_
     **Arguments:**
     - `traj`: ensemble `Trajectory`.
     - `phys`: dict with mass, rho, area, g, cd_const (floats).
-    - `horizontal_derivatives`: 'true' or 'fd' x', x'' for wind finding.
+    - `horizontal_derivatives`: 'true', 'fd' or 'spline' x', x'' for wind finding.
     - `filter_scale_m`: if > 0, also return FOL87-filtered horizontal retrievals.
 
     **Returns:** dict with `z`, `valid`, `valid_fd`, true winds `u_true, v_true, w_true`,
@@ -74,7 +74,7 @@ def retrieve_all(traj, phys: dict, horizontal_derivatives: str = "true", filter_
     s_fd = sample(traj, "fd")
     s_spl = sample(traj, "spline")
     by_der = {"true": s_true, "fd": s_fd, "spline": s_spl}
-    sh = s_true if horizontal_derivatives == "true" else s_fd
+    sh = by_der[horizontal_derivatives]
     g = phys["g"]
     out = {"z": _np(s_true.z), "t": _np(s_true.t), "valid": np.asarray(s_true.valid),
            "valid_fd": np.asarray(s_fd.valid), "valid_spline": np.asarray(s_spl.valid),
@@ -89,7 +89,7 @@ def retrieve_all(traj, phys: dict, horizontal_derivatives: str = "true", filter_
         out[f"w_{name}"] = _np(ret.vertical(method, s.vz, s.az, cdv, phys["mass"], phys["rho"],
                                             phys["area"], g, phys["cd_const"]))
     if filter_scale_m > 0:
-        hv = s_true.valid if horizontal_derivatives == "true" else s_fd.valid
+        hv = sh.valid
         dt = float(traj.t[0, 1] - traj.t[0, 0])
         for m in ret.HORIZONTAL:
             out[f"u_{m}_filt"] = _np(smoothing.smooth_profiles_time(
@@ -102,7 +102,8 @@ def evaluate(r: dict, truth: dict, bins: comp.Bins, horizontal: str = "find1",
     """Composite the retrievals `r` (from `retrieve_all`) and score them against `truth`
     (from `composite.field_truth`). Returns (scores, profiles): scores for summary.json
     and composited profiles (arrays over bins) for profiles.nc and the figures."""
-    valid_h = r["valid"] if horizontal_derivatives == "true" else r["valid_fd"]
+    valid_h = {"true": r["valid"], "fd": r["valid_fd"], "spline": r["valid_spline"]}[
+        horizontal_derivatives]
     z = r["z"]
     prof = {"truth_" + k: v for k, v in truth.items()}
     scores = {"mean_rmse_ms": {}, "ti_rmse_pct": {}, "w_rmse_ms": {}, "w_mae_ms": {},

@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger("dropjax.simulate")
 #: config value -> `dropjax.sampling` derivative mode
-DERIVATIVES = {"simulated": "true", "fd": "fd"}
+DERIVATIVES = {"simulated": "true", "fd": "fd", "spline": "spline"}
 
 
 class _Timer(dict):
@@ -77,10 +77,13 @@ def check_pipeline_options(cfg) -> None:
 def _integrate(sim, timing, tag=""):
     import jax
 
-    from dropjax.integrate import simulate_ensemble
+    from dropjax.integrate import (release_is_per_drop, simulate_ensemble,
+                                   simulate_ensemble_per_drop)
 
+    # one tilt per drop (release.alpha0_spread_deg) needs the per-drop release
+    fn = simulate_ensemble_per_drop if release_is_per_drop(sim.release) else simulate_ensemble
     with timing(f"compile{tag}_s"):
-        compiled = simulate_ensemble.lower(
+        compiled = fn.lower(
             sim.model, sim.params, sim.wind, sim.release_times, sim.release, sim.dt,
             n_inner=sim.n_inner, n_save=sim.n_save, interp=sim.interp).compile()
     with timing(f"integrate{tag}_s"):
@@ -226,7 +229,8 @@ def _write_profiles(path, bins, prof, r, u_on_bins, cfg, sim):
     m, vm = cfg.retrieval.method, cfg.vertical
     wkey = ("eq19" if vm.method == "eq19" else "conventional")
     if vm.method == "eq19":
-        wkey += ("_fd" if vm.derivatives == "fd" else "") + ("_const_cd" if vm.cd == "const" else "")
+        wkey += ({"fd": "_fd", "spline": "_spline"}.get(vm.derivatives, "")
+                 + ("_const_cd" if vm.cd == "const" else ""))
     elif vm.derivatives == "fd":
         wkey = "conventional_fd"
     ok = r["valid"]
