@@ -150,9 +150,7 @@ def run_mass_ratio(c: dict, out_dir: Path) -> dict:
 
 def run_drag_law(c: dict, out_dir: Path) -> dict:
     """Target (e): the drag law of measured sondes through the replay (`dropjax.replay`),
-    per sonde type; drag_law.yaml, the closed-form check, held-out scores. (Over 80 lines:
-    settings, fit, per-type checks and the held-out scores are one straight report of the
-    replay's functions; splitting it would only pass its many values around.)"""
+    per sonde type; drag_law.yaml, the closed-form check, held-out scores."""
     from dropjax import io, replay
     from dropjax.calibrate import CalibrationError
     from dropjax.simconfig import Checker
@@ -191,35 +189,23 @@ def run_drag_law(c: dict, out_dir: Path) -> dict:
     lf = replay.law_file(fits, source=f"dropjax-calibrate target=drag_law data.path={path}",
                          density=fs.humidity)
     law_path = lf.write(out_dir / c["output"].get("drag_law", "drag_law.yaml"))
-    types = {}
-    for typ, (f, b) in fits.items():
-        cf = replay.closed_form_fit(b, re_ref=re_ref, reynolds=f.reynolds)
-        before, after = (replay.compare(b, replay.fly(b, law))["summary"]
-                         for law in (None, f.law()))
-        types[typ] = dict(n_sondes=b.n, replay_fit=f.as_dict(), closed_form_fit=cf,
-                          agreement=replay.agreement(f.as_dict(), cf),
-                          fit_sondes_aspen=before, fit_sondes_fitted=after)
+    types = replay.type_report(fits, re_ref)
+    for typ, v in types.items():
+        f, cf = v["replay_fit"], v["closed_form_fit"]
         log.info("%s (%d sondes): cd_scale %.4f +- %.4f, beta %.3f +- %.3f (closed form %.4f, "
-                 "%.3f); fit sondes vz RMS %.3f -> %.3f m/s", typ, b.n, f.cd_scale, f.se[0],
-                 f.beta, f.se[1], cf["cd_scale"], cf["beta"], before["vz_rms_ms"],
-                 after["vz_rms_ms"])
-    heldout = None
+                 "%.3f); fit sondes vz RMS %.3f -> %.3f m/s", typ, v["n_sondes"],
+                 f["cd_scale"], f["se_cd_scale"], f["beta"], f["se_beta"], cf["cd_scale"],
+                 cf["beta"], v["fit_sondes_aspen"]["vz_rms_ms"],
+                 v["fit_sondes_fitted"]["vz_rms_ms"])
     hold = c["target"].get("holdout")
-    if hold:
-        hb = io.read_batch(hold, mixed="keep")
-        b = replay.build_batch(hb.sondes, model=model, settings=fs)
-        res = {name: replay.compare(b, replay.fly(b, law)) for name, law in
-               (("aspen", None), ("fitted", lf))}
-        heldout = {name: {"summary": r["summary"], "bands": r["bands"]}
-                   for name, r in res.items()}
-        heldout["files"] = [f.source for f in b.falls]
-        heldout["rejected"] = [dict(file=e.path, reason=e.reason) for e in hb.errors] + \
-            [dict(file=s, reason=r) for s, r, _ in b.rejected]
+    heldout = replay.heldout_report(io.read_batch(hold, mixed="keep"), lf, model, fs) \
+        if hold else None
+    if heldout:
+        a, f = heldout["aspen"]["summary"], heldout["fitted"]["summary"]
         log.info("held out (%d sondes, never fitted): vz RMS %.3f -> %.3f m/s, median "
-                 "|fall-time error| %.2f -> %.2f %%", b.n, res["aspen"]["summary"]["vz_rms_ms"],
-                 res["fitted"]["summary"]["vz_rms_ms"],
-                 res["aspen"]["summary"]["fall_time_abs_err_pct_median"],
-                 res["fitted"]["summary"]["fall_time_abs_err_pct_median"])
+                 "|fall-time error| %.2f -> %.2f %%", len(heldout["files"]), a["vz_rms_ms"],
+                 f["vz_rms_ms"], a["fall_time_abs_err_pct_median"],
+                 f["fall_time_abs_err_pct_median"])
     status = "converged" if all(f.status == "converged" for f, _ in fits.values()) else \
         "; ".join(f"{t}: {f.status}" for t, (f, _) in fits.items())
     out = dict(target="drag_law", status=status, drag_law_file=str(law_path),

@@ -60,6 +60,7 @@ def _first_bad(mask: np.ndarray) -> str:
     return f"first at index {int(idx[0])}"
 
 
+# Over 80 lines: every check of the observations, each naming its field and value.
 def make_observations(t, pos, vel, release_times, valid=None, sigma_pos: float = 1.0,
                       sigma_vel: float = 0.2) -> Observations:
     """Validate observation arrays and build `Observations`.

@@ -127,6 +127,8 @@ def _int(v) -> int:
     return int(x) if np.isfinite(x) else -1
 
 
+# Over 80 lines: one pass down the file's variables in the order the format gives them
+# (sniff, open, time, units, sentinels, attributes); each step uses the previous ones.
 def read_qc(
     path,
     *,
@@ -231,6 +233,7 @@ def read_qc(
 _FILL = -999.0
 
 
+# Over 80 lines: ASPEN's layout written variable by variable, mirroring read_qc.
 def write_aspen_qc_like(ds: xr.Dataset, path, attrs: dict | None = None, *,
                         dtype: str = "float32", fill_value: float = _FILL,
                         aspen_time_labels: bool = False) -> Path:

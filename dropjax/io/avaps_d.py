@@ -177,6 +177,8 @@ def find_release(t: np.ndarray, spd: np.ndarray, vz: np.ndarray, t_lau: float, *
     return t_fall, f"GPS: first in-fall sample, no aircraft phase recorded{late}"
 
 
+# Over 80 lines: a line-oriented parser of the D format (header, rows, trailer) whose
+# steps share the parsed columns; split, it would pass a dozen arrays around.
 def read_avaps_d(
     path,
     *,

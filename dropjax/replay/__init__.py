@@ -12,9 +12,11 @@ in one jitted, vmapped call, compared with what it did, and the drag law fitted 
 """
 from .batch import ReplayBatch, build_batch, fly, laws_for, stack
 from .compare import band_table, compare
-from .drag_law import agreement, closed_form_fit, fit_types, law_file
+from .drag_law import (agreement, closed_form_fit, fit_types, heldout_report, law_file,
+                       type_report)
 from .fit import DragLawFit, fit_drag_law, measured_profiles, replay_loss, replay_residuals
 
 __all__ = ["ReplayBatch", "build_batch", "fly", "laws_for", "stack", "compare", "band_table",
-           "fit_types", "law_file", "closed_form_fit", "agreement", "DragLawFit",
+           "fit_types", "law_file", "closed_form_fit", "agreement", "type_report",
+           "heldout_report", "DragLawFit",
            "fit_drag_law", "measured_profiles", "replay_loss", "replay_residuals"]

@@ -19,7 +19,8 @@ from ..sounding import FallSettings
 from .batch import build_batch
 from .fit import fit_drag_law
 
-__all__ = ["fit_types", "closed_form_fit", "law_file", "agreement"]
+__all__ = ["fit_types", "closed_form_fit", "law_file", "agreement", "type_report",
+           "heldout_report"]
 
 
 def _types(datasets) -> dict[str, list]:
@@ -130,3 +131,38 @@ def agreement(a: dict, b: dict) -> dict:
                   "z": d / se if se > 0 else (0.0 if d == 0 else float("inf"))}
     out["agree_within_2se"] = all(abs(v["z"]) <= 2.0 for v in out.values() if isinstance(v, dict))
     return out
+
+
+def type_report(fits: dict, re_ref: float = fall_mod.RE_REF) -> dict:
+    """Per type of `fit_types`' result: the replay fit, the closed-form fit on the same
+    samples, how far apart they are, and the fit sondes' scores under ASPEN's law and the
+    fitted one."""
+    from .batch import fly
+    from .compare import compare
+
+    out = {}
+    for typ, (f, b) in fits.items():
+        cf = closed_form_fit(b, re_ref=re_ref, reynolds=f.reynolds)
+        before, after = (compare(b, fly(b, law))["summary"] for law in (None, f.law()))
+        out[typ] = dict(n_sondes=b.n, replay_fit=f.as_dict(), closed_form_fit=cf,
+                        agreement=agreement(f.as_dict(), cf), fit_sondes_aspen=before,
+                        fit_sondes_fitted=after)
+    return out
+
+
+def heldout_report(batch_read, law, model: str = "point",
+                   settings: FallSettings = FallSettings()) -> dict:
+    """Held-out sondes (a `dropjax.io.BatchResult`), never fitted: their replay under ASPEN's
+    law and under `law` (a `DragLawFile`: each sonde its own type's law), summaries and
+    bands, the files used and those rejected with reasons."""
+    from .batch import fly
+    from .compare import compare
+
+    b = build_batch(batch_read.sondes, model=model, settings=settings)
+    res = {name: compare(b, fly(b, lw)) for name, lw in (("aspen", None), ("fitted", law))}
+    out = {name: {"summary": r["summary"], "bands": r["bands"]} for name, r in res.items()}
+    out["files"] = [f.source for f in b.falls]
+    out["rejected"] = [dict(file=e.path, reason=e.reason) for e in batch_read.errors] + \
+        [dict(file=s, reason=r) for s, r, _ in b.rejected]
+    return out
+
