@@ -241,16 +241,13 @@ class DragLawFile:
                 "laws": {k: _plain_law(v) for k, v in self.laws.items()}}
 
     def write(self, path) -> Path:
-        """Write as YAML (atomically: a temporary file, then a rename)."""
-        import os
-
+        """Write as YAML (atomically: `output.atomic_write`)."""
         import yaml
 
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(yaml.safe_dump(self.as_dict(), sort_keys=False))
-        os.replace(tmp, path)
-        return path
+        from .output import atomic_write
+
+        text = yaml.safe_dump(self.as_dict(), sort_keys=False)
+        return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
     @classmethod
     def read(cls, path) -> DragLawFile:

@@ -112,7 +112,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 
     if cfg.integrator.precision == "float64":
         jax.config.update("jax_enable_x64", True)
-    from dropjax.output import trajectory_dataset, write_atomic
+    from dropjax.output import atomic_write, trajectory_dataset, write_atomic
     from dropjax.simconfig import ConfigError, build_simulation, check_writable
 
     timing = _Timer()
@@ -161,10 +161,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if gridded:
         summary.update(_experiment(cfg, sim, traj, field_ds, out_dir, timing))
     summary["timing_s"] = dict(timing)
-    path = out_dir / "summary.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=2, default=float))
-    os.replace(tmp, path)
+    text = json.dumps(summary, indent=2, default=float)
+    atomic_write(out_dir / "summary.json", lambda tmp: Path(tmp).write_text(text))
     log.info("wrote %s", out_dir)
     return summary
 

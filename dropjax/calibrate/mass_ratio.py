@@ -8,7 +8,6 @@ sonde from a reader's Dataset (`mass_ratio_from_dataset`), combined per sonde ty
 
 from __future__ import annotations
 
-import math
 
 import jax.numpy as jnp
 import numpy as np
@@ -90,18 +89,16 @@ def synthetic_fall_profile(mass_kg: float = SONDES["RD41"]["mass"],
 
     cd_true = drag_coef if true_drag_coef is None else true_drag_coef
     k_true = fall.mass_ratio(mass_kg, cd_true, chute_area_m2)
+    from ..io.synthetic import ar1_series, euler_fall
+
     rng = np.random.default_rng(seed)
-    a = math.exp(-dt / w_scale_s)
     zg = np.linspace(0.0, z_top, int(z_top / 5.0) + 2)   # density looked up on a 5 m grid
     pg, tg = atmosphere.standard_atmosphere(zg)
     vt_g = fall.terminal_speed_k(k_true, atmosphere.rho_moist(pg, tg, rh), g)
-    z, w, zs, ws = z_top, 0.0, [], []
-    while z > 0.0:
-        zs.append(z)
-        ws.append(w)
-        z += dt * (w - float(np.interp(z, zg, vt_g)))
-        w = a * w + math.sqrt(1 - a * a) * w_sigma * rng.standard_normal()
-    z, w = np.array(zs), np.array(ws)
+    n_max = int(4 * z_top / 8 / dt) + 10
+    w = ar1_series(rng, n_max, w_sigma, w_scale_s, dt, start=0.0)
+    z, _ = euler_fall(z_top, dt, lambda zz, i: w[i] - float(np.interp(zz, zg, vt_g)), n_max)
+    w = w[:z.size]
     p, T = atmosphere.standard_atmosphere(z)
     vz = w - fall.terminal_speed_k(k_true, atmosphere.rho_moist(p, T, rh), g)
     t = np.arange(z.size) * dt

@@ -1,7 +1,6 @@
 """Figures of a loop run: residual against height before/after, residual spectra, w profile."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,6 @@ def _save(fig, path: Path):
     """Save via a temporary file renamed over ``path`` (never a half-written figure)."""
     def write(tmp):
         fig.savefig(tmp, dpi=120, format=path.suffix.lstrip("."))
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a figure is meant to be read
 
     atomic_write(path, write)
 

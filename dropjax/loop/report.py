@@ -208,6 +208,5 @@ def write_report_atomic(report: dict, path) -> Path:
             json.dump(json_ready(report), fh, indent=1, allow_nan=False)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a report is meant to be read
 
     return atomic_write(path, write)

@@ -12,11 +12,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import xarray as xr
 
+from ..output import atomic_write
 from .config import FieldConfig
 from .generate import ALGORITHM_VERSION, generate_field
 
@@ -70,13 +70,5 @@ def load_or_generate(cfg: FieldConfig, cache_dir) -> xr.Dataset:
             return ds
     ds = generate_field(cfg)
     ds.attrs["field_cache_key"] = key
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        ds.to_netcdf(tmp, format="NETCDF4")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, format="NETCDF4"))
     return ds
