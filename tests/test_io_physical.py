@@ -105,3 +105,41 @@ def test_inf_in_a_d_file_is_masked(tmp_path):
                                               "drag_coef": 0.61})
     assert not np.isinf(out["vz"].values).any()
     assert out.attrs["n_masked"] == 1 and "vz: 1 sample" in out.attrs["masked_outliers"]
+
+
+def test_the_loop_on_a_batch_with_one_absurd_altitude_costs_what_the_clean_batch_costs(tmp_path):
+    """Issue 14, item 1: one GPS altitude of 1e12 m in one file used to size the loop's
+    vertical-air-motion layers without limit. Now the reader masks it: the loop on the batch
+    finishes in < 2x the time and peak memory of the same batch without it, and adds the same
+    effects."""
+    import time
+    import tracemalloc
+
+    from dropjax.io.synthetic import write_synthetic_set
+    from dropjax.loop import LoopSettings, run_loop
+
+    clean, bad = tmp_path / "clean", tmp_path / "bad"
+    paths = write_synthetic_set(clean, 6, "drag_scale", seed=4, z0_range=(3000.0, 4000.0))["paths"]
+    bad.mkdir()
+    for p in paths:
+        shutil.copy(p, bad / p.name)
+    with netCDF4.Dataset(bad / paths[0].name, "a") as nc:
+        v = nc.variables["gpsalt"]
+        v.set_auto_mask(False)
+        x = np.array(v[:], float)
+        x[np.flatnonzero(x != v.getncattr("_FillValue"))[50]] = 1e12
+        v[:] = x
+
+    def cost(folder):
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        res = run_loop(str(folder), settings=LoopSettings(), log=lambda *a: None)
+        dt = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return res.report, dt, peak
+
+    rep_c, t_c, m_c = cost(clean)
+    rep_b, t_b, m_b = cost(bad)
+    assert rep_b["effects_added"] == rep_c["effects_added"]
+    assert t_b < 2.0 * t_c + 1.0 and m_b < 2.0 * m_c
