@@ -190,6 +190,9 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     ck.fail_if_any()
 
     n = int(n_drops)
+    check_memory(ck, n, n_save, 8 if model_name == "alternative" else 6,
+                 4 if dtype == "float32" else 8)
+    ck.fail_if_any()
     release_times = np.linspace(t_first, t_last, n) if n > 1 else np.array([t_first])
     a0 = math.radians(alpha0)
     if spread:  # one tilt per drop, evenly over alpha0 +- spread
@@ -209,3 +212,34 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
                                       alpha0=arr(a0)),
                       dt=arr(dt), n_inner=n_inner, n_save=n_save, interp=interp, dtype=dtype,
                       meta=meta)
+
+
+#: Refuse an ensemble whose outputs alone would take more than this share of the memory.
+MEMORY_FRACTION = 0.5
+
+
+def available_memory_bytes() -> int:
+    """Physical memory of this machine (bytes; 0 where the system does not say)."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def check_memory(ck: Checker, n_drops: int, n_save: int, n_state: int, itemsize: int) -> None:
+    """Refuse, before compiling, an ensemble whose saved trajectories (state, acceleration,
+    wind, CD, alpha, landed flag per sample; XLA keeps the vmapped outputs and about as much
+    again while integrating) exceed `MEMORY_FRACTION` of the machine, with the way out."""
+    per = n_save * ((n_state + 3 + 3 + 3) * itemsize + 1)
+    need = 2 * n_drops * per
+    have = available_memory_bytes()
+    if have and need > MEMORY_FRACTION * have:
+        fit = max(1, int(MEMORY_FRACTION * have // (2 * per)))
+        ck.errors.append(
+            f"ensemble.n_drops = {n_drops}: the trajectories need about {need / 2**30:.1f} GiB, "
+            f"more than {MEMORY_FRACTION:.0%} of this machine's {have / 2**30:.1f} GiB; run at "
+            f"most ~{fit} drops at once, or in chunks with dropjax.sharding.simulate_chunked "
+            "(bounded memory, the same results)")
+

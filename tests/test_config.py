@@ -82,6 +82,8 @@ def test_inertia_is_computed_from_geometry_and_mass():
     ("integrator.save_dt=0.33", r"save_dt = 0\.33 is not a whole multiple"),
     ("model.name=rocket", r"model\.name = 'rocket': unknown"),
     ("aero.table_ensemble=abc", r"aero\.table_ensemble = 'abc'"),
+    ("ensemble.n_drops=100000000", r"ensemble\.n_drops = 100000000: the trajectories need "
+                                   r"about .* GiB.*simulate_chunked"),
     ("aero.table_ensemble=999", r"aero\.table_ensemble"),
     ("air.rho=nan", r"air\.rho = .*finite"),
     ("inertia.case=I9", r"inertia\.case = 'I9'"),
@@ -137,3 +139,23 @@ def test_a_member_of_the_table_ensemble_is_flown():
     assert sim.meta["aero_table_ensemble"] == 3
     base = build_simulation(_cfg("wind=loglaw"))
     assert not np.array_equal(np.asarray(sim.params.aero.cd), np.asarray(base.params.aero.cd))
+
+
+@pytest.mark.parametrize("override, message", [
+    ("composite.n_bins=0", r"composite\.n_bins = 0: must be a whole number > 0"),
+    ("composite.n_bins=2.5", r"composite\.n_bins = 2\.5"),
+    ("composite.width=-1", r"composite\.width = -1"),
+])
+def test_pipeline_settings_are_refused_before_integration(override, message):
+    from dropjax.apps.simulate import check_pipeline_options
+
+    with pytest.raises(ConfigError, match=message):
+        check_pipeline_options(_cfg(override))
+
+
+@pytest.mark.parametrize("seed", ["abc", 1.5, -1, True])
+def test_a_field_seed_that_is_not_a_whole_number_is_refused(seed):
+    from dropjax.windfield import FieldConfig
+
+    with pytest.raises(ValueError, match=r"FieldConfig\.seed must be a whole number"):
+        FieldConfig(seed=seed)

@@ -68,6 +68,13 @@ def check_pipeline_options(cfg) -> None:
         if cfg.vertical.cd == "alpha":
             errs.append("vertical.cd = 'alpha' needs the simulated CD(alpha), but "
                         "observations.positions_only = true; use vertical.cd=const")
+    for key, kind in (("composite.n_bins", int), ("composite.width", float)):
+        v = OmegaConf.select(cfg, key)
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and (
+            kind is float or float(v) == int(v))
+        if not ok:
+            errs.append(f"{key} = {v!r}: must be a {'whole number' if kind is int else 'number'}"
+                        " > 0")
     if float(cfg.retrieval.filter_scale_m) < 0:
         errs.append(f"retrieval.filter_scale_m = {cfg.retrieval.filter_scale_m}: must be >= 0")
     if errs:

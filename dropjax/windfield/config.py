@@ -95,6 +95,8 @@ class FieldConfig:
         if isinstance(decay, (int, float, str)) or len(tuple(decay)) != 3:
             _bad("decay", decay, "three numbers (C_u, C_v, C_w)")
         object.__setattr__(self, "decay", tuple(float(c) for c in decay))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            _bad("seed", self.seed, "a whole number >= 0")
         for name in ("nz", "nt", "chunk", "anchor_every"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
