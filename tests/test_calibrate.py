@@ -385,3 +385,14 @@ def test_console_script_finds_its_groups_from_another_directory(tmp_path):
     assert cfg["sim"]["sonde"]["preset"] == "RD41"
     r = run("--info", "searchpath")
     assert r.returncode == 0 and "pkg://dropjax.configs.calibrate" in r.stdout
+
+
+def test_app_divergence_from_the_first_iteration_still_writes_the_report(tmp_path):
+    """Issue 14, item 5: a start so far off that the loss is NaN at once used to end in
+    "zero-size array" and exit 2 without calibration.json."""
+    r = _calibrate(tmp_path, "target.start=1e6", "sim.ensemble.n_drops=2",
+                   "sim.ensemble.duration=20", "sim.release.z=150")
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert "diverged" in r.stderr and "zero-size" not in r.stderr
+    out = json.loads((tmp_path / "calibration.json").read_text())
+    assert out["status"] == "diverged"

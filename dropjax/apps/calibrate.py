@@ -93,14 +93,17 @@ def run_fit(c: dict, out_dir: Path) -> dict:
                                             enumerate(zip(res.history, res.grad_norm, strict=True))]
     atomic_write(out_dir / name, lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"))
     out["files"] = [name]
-    if figures and res.history:
-        plots.loss_curve_figure(out_dir / "loss_curve.png", res.history, res.loss,
-                                f"{target.name}: {res.status}, final loss {res.loss:.6g}")
-        out["files"].append("loss_curve.png")
-    if figures and table is not None:
-        plots.table_figure(out_dir / "table_fit.png", table, res.phys, ex.start, ex.true_values,
-                           out["table"], out["posterior_std"], ex.sim.interp)
-        out["files"].append("table_fit.png")
+    try:  # a figure must not cost the report
+        if figures and res.history:
+            plots.loss_curve_figure(out_dir / "loss_curve.png", res.history, res.loss,
+                                    f"{target.name}: {res.status}, final loss {res.loss:.6g}")
+            out["files"].append("loss_curve.png")
+        if figures and table is not None:
+            plots.table_figure(out_dir / "table_fit.png", table, res.phys, ex.start,
+                               ex.true_values, out["table"], out["posterior_std"], ex.sim.interp)
+            out["files"].append("table_fit.png")
+    except Exception as err:  # noqa: BLE001
+        log.warning("figures failed: %s", err)
     out["loss_history"] = res.history
     path = _write_json(out, out_dir, c)
     log.info("wrote %s", path)

@@ -36,7 +36,11 @@ def loss_curve_figure(path, history, final_loss: float, title: str) -> Path:
     h = np.asarray(history, float)
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ok = np.isfinite(h)
-    ax.semilogy(np.flatnonzero(ok), h[ok] - min(h[ok].min(), final_loss) + 1e-12, "o-", ms=3)
+    if ok.any():
+        ref = min(h[ok].min(), final_loss) if np.isfinite(final_loss) else h[ok].min()
+        ax.semilogy(np.flatnonzero(ok), h[ok] - ref + 1e-12, "o-", ms=3)
+    else:  # diverged from the start: nothing finite to draw
+        ax.text(0.5, 0.5, "no finite loss", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("iteration")
     ax.set_ylabel("loss - final loss (per sample)")
     ax.set_title(title)
