@@ -11,7 +11,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "Checker", "check_writable", "plain", "lookup"]
+__all__ = ["ConfigError", "Checker", "check_writable", "plain", "lookup", "preflight_output",
+           "preflight_or_exit"]
 
 
 class ConfigError(ValueError):
@@ -80,3 +81,39 @@ def check_writable(out_dir) -> None:
         probe.unlink()
     except OSError as err:
         raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
+
+
+def preflight_output(argv: list[str]) -> str | None:
+    """Check, before Hydra creates it, that the run (or sweep) directory can be made: the
+    deepest existing parent is a directory where a file can really be created (which also
+    refuses /proc and /sys). Returns an error message naming the setting, or None. Hydra's
+    own failure there is a traceback; this turns it into one line."""
+    import os
+    import tempfile
+
+    cands = [a.split("=", 1) for a in argv if a.startswith(("hydra.run.dir=", "hydra.sweep.dir="))]
+    targets = [(k, Path(v)) for k, v in cands] or [("output directory", Path.cwd() / "outputs")]
+    for key, path in targets:
+        p = path if path.is_absolute() else Path.cwd() / path
+        while not p.exists() and p != p.parent:
+            p = p.parent
+        if not p.is_dir():
+            return f"{key} = {path}: cannot be created, {p} is not a directory"
+        if not os.access(p, os.W_OK | os.X_OK):
+            return f"{key} = {path}: cannot be created, {p} is not writable"
+        try:
+            tempfile.TemporaryFile(dir=p).close()
+        except OSError as err:
+            return f"{key} = {path}: cannot be created in {p} ({err.strerror})"
+    return None
+
+
+def preflight_or_exit(app: str) -> None:
+    """`preflight_output` of the command line; on a problem, one line and exit status 2."""
+    import sys
+
+    err = preflight_output(sys.argv[1:])
+    if err:
+        print(f"{app}: {err}", file=sys.stderr)
+        sys.exit(2)
+

@@ -53,3 +53,21 @@ def test_bad_value_gives_one_clear_message_and_no_file(tmp_path):
     assert r.returncode == 2
     assert "sonde.mass = -1" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "trajectories.nc").exists()
+
+
+def test_every_app_refuses_a_run_directory_that_cannot_be_created(tmp_path):
+    """Issue 14, item 3: a run directory under /proc (or any unwritable place) is one line and
+    exit 2 for every app, before Hydra makes a folder."""
+    from dropjax.validate import preflight_output
+
+    assert "cannot be created" in preflight_output(["hydra.run.dir=/proc/dropjax_x"])
+    f = tmp_path / "a_file"
+    f.write_text("")
+    assert "is not a directory" in preflight_output([f"hydra.run.dir={f}/sub"])
+    assert preflight_output([f"hydra.run.dir={tmp_path}/new/run"]) is None
+    for app in ("loop", "replay", "retrieve", "calibrate"):
+        r = subprocess.run([sys.executable, "-c", f"from dropjax.apps.{app} import main; main()",
+                            "hydra.run.dir=/proc/dropjax_x"], capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 2 and "cannot be created" in r.stderr, (app, r.stderr[-500:])
+        assert "Traceback" not in r.stderr

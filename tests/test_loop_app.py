@@ -148,3 +148,21 @@ def test_app_bad_setting_and_missing_data(tmp_path):
     res = _app(f"hydra.run.dir={tmp_path}")
     assert res.returncode == 2 and "data is required" in res.stderr
     assert not (tmp_path / "loop_report.json").exists()
+
+
+@pytest.mark.parametrize("override, message", [
+    ("baseline.r_dry=0", r"baseline\.r_dry = 0\.0: must be > 0"),
+    ("samples.thin=0", r"samples\.thin = 0: must be a whole number >= 1"),
+    ("samples.min_samples=-1", r"samples\.min_samples = -1: must be >= 1"),
+])
+def test_loop_settings_that_used_to_escape_validation_are_refused(override, message):
+    """Issue 14, item 3."""
+    from hydra import compose, initialize_config_module
+
+    from dropjax.apps.loop import settings_from_config
+    from dropjax.simconfig import ConfigError
+
+    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
+        cfg = compose(config_name="loop", overrides=["data=x", override])
+    with pytest.raises(ConfigError, match=message):
+        settings_from_config(cfg)

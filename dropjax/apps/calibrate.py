@@ -272,8 +272,8 @@ def run_sensitivity(c: dict, out_dir: Path) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="calibrate")
-def main(cfg: DictConfig) -> float | None:
-    """Console-script entry point: run, and exit 2 on bad input, 3 on divergence."""
+def _main(cfg: DictConfig) -> float | None:
+    """Run, and exit 2 on bad input, 3 on divergence."""
     from hydra.core.hydra_config import HydraConfig
 
     from dropjax.calibrate import CalibrationError
@@ -289,6 +289,14 @@ def main(cfg: DictConfig) -> float | None:
         print(f"dropjax-calibrate: {err}", file=sys.stderr)
         sys.exit(EXIT_DIVERGED)
     return summary.get("final_loss")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    from dropjax.validate import preflight_or_exit
+
+    preflight_or_exit("dropjax-calibrate")
+    _main()
 
 
 if __name__ == "__main__":

@@ -142,6 +142,10 @@ def _main(cfg: DictConfig) -> None:
 
 
 def main() -> None:
+    """Console-script entry point."""
+    from dropjax.validate import preflight_or_exit
+
+    preflight_or_exit("dropjax-loop")
     _main()
 
 

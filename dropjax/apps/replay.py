@@ -186,6 +186,9 @@ def _main(cfg: DictConfig) -> float:
 
 def main() -> None:
     """Console-script entry point."""
+    from dropjax.validate import preflight_or_exit
+
+    preflight_or_exit("dropjax-replay")
     _main()
 
 

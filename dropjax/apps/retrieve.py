@@ -152,6 +152,9 @@ def _main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """Console-script entry point."""
+    from dropjax.validate import preflight_or_exit
+
+    preflight_or_exit("dropjax-retrieve")
     _main()
 
 

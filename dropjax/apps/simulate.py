@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
@@ -287,29 +286,11 @@ def _main(cfg: DictConfig) -> float:
                                                       .get("integrate_s", 0.0)))
 
 
-def preflight_output(argv: list[str]) -> str | None:
-    """Check, before Hydra creates it, that the run (or sweep) directory can be made:
-    returns an error message naming the setting, or None. Hydra's own failure here is a
-    traceback; this turns it into one line."""
-    cands = [a.split("=", 1) for a in argv if a.startswith(("hydra.run.dir=", "hydra.sweep.dir="))]
-    targets = [(k, Path(v)) for k, v in cands] or [("output directory", Path.cwd() / "outputs")]
-    for key, path in targets:
-        p = path if path.is_absolute() else Path.cwd() / path
-        while not p.exists() and p != p.parent:
-            p = p.parent
-        if not p.is_dir():
-            return f"{key} = {path}: cannot be created, {p} is not a directory"
-        if not os.access(p, os.W_OK | os.X_OK):
-            return f"{key} = {path}: cannot be created, {p} is not writable"
-    return None
-
-
 def main() -> None:
     """Console-script entry point."""
-    err = preflight_output(sys.argv[1:])
-    if err:
-        print(f"dropjax-simulate: {err}", file=sys.stderr)
-        sys.exit(2)
+    from dropjax.validate import preflight_or_exit
+
+    preflight_or_exit("dropjax-simulate")
     _main()
 
 

@@ -122,6 +122,11 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
         if ds_hold:
             horiz["heldout"] = horizontal_residual(ds_hold, g=settings.effects.g)
     n_folds = len(make_folds(S, settings.criterion.folds, settings.criterion.seed))
+    if n_folds < settings.criterion.folds:
+        msg = (f"criterion.folds = {settings.criterion.folds} > {n_folds} usable sondes: "
+               f"cross-validated leave-one-sonde-out ({n_folds} folds)")
+        warnings.append(msg)
+        log(msg)
     report = build_report(core=core, settings=settings, data=data, holdout=holdout, kind=kind,
                           mixed=mixed, S=S, H=H, eval_S=eval_S, rejected=rejected,
                           rejected_h=rejected_h, resid=resid, spectra=spectra,

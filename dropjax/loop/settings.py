@@ -62,6 +62,19 @@ class LoopSettings:
         if not 0 < lo < hi:
             errs.append(f"effects.pendulum_band_hz = {self.effects.pendulum_band_hz}: need "
                         "0 < low < high")
+        f = self.features
+        for key, v in (("baseline.r_dry", f.r_dry), ("baseline.rho_constant", f.rho_constant),
+                       ("baseline.g", self.effects.g)):
+            if not v > 0:
+                errs.append(f"{key} = {v}: must be > 0")
+        if f.thin < 1:
+            errs.append(f"samples.thin = {f.thin}: must be a whole number >= 1 (every thin-th "
+                        "sample is kept)")
+        if f.min_samples < 1:
+            errs.append(f"samples.min_samples = {f.min_samples}: must be >= 1")
+        if f.min_fall_speed < 0 or f.t_min_s < 0 or f.skip_record_start_s < 0:
+            errs.append("samples.min_fall_speed, samples.t_min_s and "
+                        "samples.skip_record_start_s must be >= 0")
         if self.features.block_s <= 0 or self.features.accel_window_s <= 0:
             errs.append("samples.block_s and samples.accel_window_s must be > 0")
         if self.effects.pendulum_window_s < 2 * self.features.block_s:
