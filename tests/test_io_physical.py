@@ -143,3 +143,25 @@ def test_the_loop_on_a_batch_with_one_absurd_altitude_costs_what_the_clean_batch
     rep_b, t_b, m_b = cost(bad)
     assert rep_b["effects_added"] == rep_c["effects_added"]
     assert t_b < 2.0 * t_c + 1.0 and m_b < 2.0 * m_c
+
+
+def test_reasons_that_used_to_mislead(tmp_path):
+    """Issue 14, item 6: a QC file without mass is not 'a mixed sonde type'; a folder of .nc
+    files not named *QC.nc is not silently empty."""
+    d = tmp_path / "batch"
+    d.mkdir()
+    for i in range(3):
+        io.write_aspen_qc_like(synthetic_sonde(z0=3000.0, sonde_id=f"9{i}"),
+                               d / f"D2024081{i}_000000QC.nc")
+    io.write_aspen_qc_like(synthetic_sonde(z0=3000.0), d / "D20240819_000000QC.nc",
+                           attrs={"DropSondeMass": ""})
+    res = io.read_batch(str(d))
+    assert len(res.sondes) == 3
+    assert [e.code for e in res.errors] == ["no_sonde_params"]
+    assert "mass_kg=nan" in res.errors[0].reason
+    other = tmp_path / "other"
+    other.mkdir()
+    shutil.copy(d / "D20240810_000000QC.nc", other / "sonde1.nc")
+    res = io.read_batch(str(other))
+    assert not res.sondes and res.errors[0].code == "no_files"
+    assert "sonde1.nc" in res.errors[0].reason

@@ -63,7 +63,14 @@ def _expand(source, kind: str) -> list[Path]:
             return out
         p = Path(s)
         if p.is_dir():
-            return find_sonde_files(p, kind)
+            found = find_sonde_files(p, kind)
+            if not found:
+                other = sorted(p.rglob("*.nc"))[:3]
+                hint = (f"; it has .nc files not named *QC.nc ({', '.join(x.name for x in other)}"
+                        "...): pass them as a glob or a list") if other else ""
+                raise SondeFileError(p, f"no sonde files ({kind}) in this folder{hint}",
+                                     "no_files")
+            return found
         return [p]
     out: list[Path] = []
     for item in source:
@@ -133,7 +140,12 @@ def read_batch(
     if mixed not in ("reject", "keep"):
         raise ValueError(f"mixed must be 'reject' or 'keep', not {mixed!r}")
     result = BatchResult()
-    for path in _expand(source, kind):
+    try:
+        paths = _expand(source, kind)
+    except SondeFileError as err:  # an empty folder: said, not silent
+        result.reject(err)
+        paths = []
+    for path in paths:
         try:
             result.sondes.append(_read_one(path, qc_kwargs or {}, d_kwargs or {}))
         except SondeFileError as err:
@@ -142,6 +154,18 @@ def read_batch(
             result.reject(SondeFileError(path, f"unexpected {type(exc).__name__}: {exc}",
                                          "corrupt"))
 
+    if mixed == "reject" and result.sondes:
+        # a QC file without m, A, CD is not of another type: it lacks its settings
+        no_params = [ds for ds in result.sondes if ds.attrs.get("file_kind") == "aspen_qc"
+                     and sonde_type_key(ds)[0] != "params"]
+        for ds in no_params:
+            a = ds.attrs
+            result.reject(SondeFileError(
+                a.get("source_file", "?"), "no fall-model settings in the file: "
+                f"DropSondeMass -> mass_kg={a.get('mass_kg')}, ChuteArea -> "
+                f"chute_area_m2={a.get('chute_area_m2')} (needed to compare sonde types; "
+                "pass mixed='keep' to read it anyway)", "no_sonde_params"))
+        result.sondes = [ds for ds in result.sondes if all(ds is not x for x in no_params)]
     if mixed == "reject" and result.sondes:
         keep = []
         by_kind: dict[str, list[xr.Dataset]] = {}
