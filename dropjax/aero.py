@@ -69,7 +69,8 @@ def read_table_csv(path: str | Path) -> dict[str, np.ndarray]:
     """Read a coefficient CSV into a dict of numpy columns, validating it.
 
     Raises `ValueError` naming the file, the column and the value for a missing
-    column, a NaN or infinite entry, or angles that are not strictly increasing.
+    column, a NaN or infinite entry, a negative (or zero whole-system) drag coefficient, or
+    angles that are not strictly increasing.
     """
     path = Path(path)
     try:
@@ -88,6 +89,15 @@ def read_table_csv(path: str | Path) -> dict[str, np.ndarray]:
             i = int(np.argmax(bad))
             raise ValueError(f"{path}: column {c} row {i + 1} (alpha_deg={cols['alpha_deg'][i]}) "
                              f"is {cols[c][i]}; coefficient tables must be finite")
+    for c in ("CD_system", "CD_body", "CD_chute"):  # a drag coefficient cannot be negative
+        neg = cols[c] < 0
+        if neg.any():
+            i = int(np.argmax(neg))
+            raise ValueError(f"{path}: column {c} row {i + 1} (alpha_deg={cols['alpha_deg'][i]}) "
+                             f"is {cols[c][i]}; a drag coefficient must be >= 0")
+    if not (cols["CD_system"] > 0).all():
+        raise ValueError(f"{path}: column CD_system has a zero: the sonde would fall without "
+                         "drag")
     a = cols["alpha_deg"]
     if a.size < 4:
         raise ValueError(f"{path}: alpha_deg has {a.size} knots; need at least 4")

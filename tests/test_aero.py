@@ -135,3 +135,19 @@ def test_bad_tables_are_refused_with_file_column_and_value(tmp_path):
     p.write_text("alpha_deg,CD_system\n0,0.5\n")
     with pytest.raises(ValueError, match="lacks column"):
         aero.load_table(path=p)
+
+
+def test_a_table_with_a_negative_or_zero_drag_coefficient_is_refused(tmp_path):
+    """Issue 14, item 3: a negative CD is not physics."""
+    src = aero.table_path("smooth").read_text().splitlines()
+    header, rows = src[0], src[1:]
+    cols = header.split(",")
+    j = cols.index("CD_body")
+    bad = rows[:]
+    f = bad[3].split(",")
+    f[j] = "-0.2"
+    bad[3] = ",".join(f)
+    p = tmp_path / "neg.csv"
+    p.write_text("\n".join([header] + bad) + "\n")
+    with pytest.raises(ValueError, match=r"CD_body row 4 .* -0\.2; a drag coefficient must be"):
+        aero.read_table_csv(p)

@@ -396,3 +396,12 @@ def test_app_divergence_from_the_first_iteration_still_writes_the_report(tmp_pat
     assert "diverged" in r.stderr and "zero-size" not in r.stderr
     out = json.loads((tmp_path / "calibration.json").read_text())
     assert out["status"] == "diverged"
+
+
+def test_app_refuses_a_zero_sample_stride(tmp_path):
+    """Issue 14, item 3: `data.sample_stride=0` is named, not a traceback."""
+    (tmp_path / "t.nc").write_bytes(b"")
+    r = _calibrate(tmp_path, "data=files", f"data.path={tmp_path / 't.nc'}",
+                   "data.sample_stride=0")
+    assert r.returncode == 2 and "data.sample_stride = 0" in r.stderr, r.stderr[-1500:]
+    assert "Traceback" not in r.stderr

@@ -162,9 +162,12 @@ def observations(c: dict, target):
             truth = target.apply(sim.params, tab.cd)
         obs, traj = synthetic_observations(sim, truth, sp, sv, seed=int(c["data"].get("seed", 0)))
         return sim, obs, truth, traj
+    stride = c["data"].get("sample_stride", 1)
+    if not (isinstance(stride, int) and not isinstance(stride, bool) and stride >= 1):
+        ck.errors.append(f"data.sample_stride = {stride!r}: must be a whole number >= 1")
+        ck.fail_if_any()
     ds = _read_trajectories(c["data"].get("path"))
-    obs = observations_from_dataset(ds, sp, sv, sample_stride=int(c["data"].get("sample_stride",
-                                                                                1)))
+    obs = observations_from_dataset(ds, sp, sv, sample_stride=stride)
     rt = obs.release_times
     sim_cfg = copy.deepcopy(c["sim"])
     sim_cfg.setdefault("integrator", {})["save_dt"] = float(obs.t[1] - obs.t[0])

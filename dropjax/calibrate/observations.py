@@ -173,6 +173,9 @@ def observations_from_dataset(ds, sigma_pos: float = 1.0, sigma_vel: float = 0.2
 
     **Returns:** `Observations`.
     """
+    if isinstance(sample_stride, bool) or not isinstance(sample_stride, int) or sample_stride < 1:
+        raise ObservationError(f"data.sample_stride = {sample_stride!r}: must be a whole number "
+                               ">= 1 (every k-th sample is kept)")
     need = ("x", "y", "z", "vx", "vy", "vz")
     missing = [v for v in need if v not in ds.variables]
     if missing:
