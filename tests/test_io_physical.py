@@ -165,3 +165,33 @@ def test_reasons_that_used_to_mislead(tmp_path):
     res = io.read_batch(str(other))
     assert not res.sondes and res.errors[0].code == "no_files"
     assert "sonde1.nc" in res.errors[0].reason
+
+
+@pytest.mark.parametrize("units, scale, shift_s", [
+    ("minutes since 2024-08-11 17:33:34 UTC", 60.0, 0.0),
+    ("hours since 2024-08-11 11:33:34 -6:00", 3600.0, 0.0),   # CF's own form of an offset
+    ("seconds since 2024-08-11 23:03:34 +0530", 1.0, 0.0),
+])
+def test_cf_time_units_are_decoded(qc, units, scale, shift_s):
+    """Issue 14, item 6: CF allows other units than seconds and a zone offset; the same
+    instants come out."""
+    if not REAL.exists():
+        pytest.skip("the units below are written for the real file's launch second")
+    path, _ = qc
+    ref = io.read_qc(path)
+    with netCDF4.Dataset(path, "a") as nc:
+        v = nc.variables["time"]
+        v.set_auto_mask(False)
+        old = v.getncattr("units")
+        t = np.array(v[:], float)
+        v[:] = t / scale
+        v.setncattr("units", units)
+        if "launch_time" in nc.variables:
+            lt = nc.variables["launch_time"]
+            lt.set_auto_mask(False)
+            lt[...] = np.array(lt[...], float) / scale
+    assert "seconds since 2024-08-11 17:33:34" in old
+    ds = io.read_qc(path)
+    np.testing.assert_allclose(ds["time"].values, ref["time"].values, atol=1e-3)
+    dt = (ds["time_utc"].values - ref["time_utc"].values) / np.timedelta64(1, "s")
+    np.testing.assert_allclose(dt, shift_s, atol=1e-3)

@@ -82,14 +82,41 @@ def _sniff(path: Path) -> None:
             path, f"not a netCDF file: starts with {head[:8]!r}, not 'CDF' or HDF5", "not_netcdf")
 
 
-def _parse_time_units(units: str, path) -> np.datetime64:
-    m = re.match(r"\s*seconds\s+since\s+(.+?)\s*(UTC|Z)?\s*$", units or "")
-    if not m:
-        raise SondeFileError(path, f"time units '{units}' are not 'seconds since <date>'",
-                             "bad_units")
+_TIME_UNITS = {"seconds": 1.0, "second": 1.0, "secs": 1.0, "sec": 1.0, "s": 1.0,
+               "minutes": 60.0, "minute": 60.0, "mins": 60.0, "min": 60.0,
+               "hours": 3600.0, "hour": 3600.0, "hrs": 3600.0, "hr": 3600.0, "h": 3600.0,
+               "days": 86400.0, "day": 86400.0, "d": 86400.0}
+
+
+def parse_time_units(units: str, path="time") -> tuple[np.datetime64, float]:
+    """CF time units `<unit> since <date>[ <time>][ <zone>]` -> (reference as UTC, seconds per
+    unit). Units: seconds, minutes, hours, days (CF's spellings); the zone: UTC, Z, or an
+    offset such as -6:00, +0530, -6 (CF's own example: "hours since 1990-1-1 0:0:0 -6:00")."""
+    m = re.match(r"\s*([A-Za-z]+)\s+since\s+(.+?)\s*$", units or "")
+    if not m or m.group(1).lower() not in _TIME_UNITS:
+        raise SondeFileError(path, f"time units '{units}' are not '<seconds|minutes|hours|days> "
+                             "since <date>'", "bad_units")
+    scale = _TIME_UNITS[m.group(1).lower()]
+    ref = m.group(2).strip()
+    offset_s = 0.0
+    z = re.match(r"(.+?)\s*(UTC|Z|GMT)$", ref, flags=re.IGNORECASE)
+    if z:
+        ref = z.group(1)
+    else:
+        o = re.match(r"(.+?\d)\s*([+-])(\d{1,2})(?::?(\d{2}))?$", ref)
+        if o and (" " in ref or "T" in ref):  # an offset after a time, not a date's '-'
+            ref = o.group(1)
+            offset_s = (1 if o.group(2) == "+" else -1) * (
+                int(o.group(3)) * 3600 + int(o.group(4) or 0) * 60)
+    date, _, clock = ref.replace("T", " ").partition(" ")
     try:
-        return np.datetime64(m.group(1).strip().replace(" ", "T"), "ns")
-    except ValueError:
+        y, mo, d = (int(x) for x in date.split("-"))
+        parts = [float(x) for x in clock.split(":")] if clock else []
+        parts += [0.0] * (3 - len(parts))
+        base = np.datetime64(f"{y:04d}-{mo:02d}-{d:02d}", "ns")
+        secs = parts[0] * 3600 + parts[1] * 60 + parts[2] - offset_s  # local -> UTC
+        return base + np.timedelta64(int(round(secs * 1e9)), "ns"), scale
+    except (ValueError, IndexError):
         raise SondeFileError(path, f"time units '{units}': cannot parse the reference date",
                              "bad_units") from None
 
@@ -174,12 +201,13 @@ def read_qc(
             path, f"{kind} times: 'time'[{k + 1}] = {t[k + 1]:.3f} s after 'time'[{k}] = "
             f"{t[k]:.3f} s ({int(np.sum(dt * direction <= 0))} such steps)",
             "non_monotonic_time")
-    base = _parse_time_units(raw["time"].attrs.get("units", ""), path)
+    base, scale = parse_time_units(raw["time"].attrs.get("units", ""), path)
+    t = t * scale  # seconds from here on
     launch_offset = 0.0
     if "launch_time" in raw.variables:
         lt = np.asarray(raw["launch_time"].values, dtype=np.float64).ravel()
         if lt.size and np.isfinite(lt[0]):
-            launch_offset = float(lt[0])
+            launch_offset = float(lt[0]) * scale
     to_ns = lambda s: (np.asarray(s) * 1e9).round().astype("timedelta64[ns]")  # noqa: E731
     time_utc = base + to_ns(t)
     release_utc = base + to_ns(launch_offset)
