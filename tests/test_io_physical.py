@@ -195,3 +195,25 @@ def test_cf_time_units_are_decoded(qc, units, scale, shift_s):
     np.testing.assert_allclose(ds["time"].values, ref["time"].values, atol=1e-3)
     dt = (ds["time_utc"].values - ref["time_utc"].values) / np.timedelta64(1, "s")
     np.testing.assert_allclose(dt, shift_s, atol=1e-3)
+
+
+def test_d_file_reasons_say_what_is_wrong(tmp_path):
+    """Issue 14, item 6: junk after END is not 'truncated'; a bad status field is named."""
+    from dropjax.io.synthetic import write_avaps_d_like
+
+    path = write_avaps_d_like(synthetic_sonde(z0=3000.0), tmp_path / "D20240813_174218.1")
+    text = path.read_text()
+    junk = tmp_path / "D20240813_174219.1"
+    junk.write_text(text + "some junk here\n")
+    with pytest.raises(io.SondeFileError, match="junk after the END line") as err:
+        io.read_avaps_d(junk)
+    assert err.value.code == "corrupt"
+    lines = text.splitlines()
+    k = [i for i, ln in enumerate(lines) if ln.startswith("AVAPS-D")][10]
+    f = lines[k].split()
+    f[1] = "Q9x"
+    lines[k] = " ".join(f)
+    bad = tmp_path / "D20240813_174220.1"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(io.SondeFileError, match="status field 'Q9x' is not a letter"):
+        io.read_avaps_d(bad)

@@ -118,6 +118,9 @@ def _parse(path: Path):
                 raise SondeFileError(
                     path, f"not an AVAPS D file: line 1 starts {line[:20]!r}, not 'AVAPS-'",
                     "not_avaps_d")
+            if "END" in tags:
+                raise SondeFileError(path, f"junk after the END line: line {k + 1} is "
+                                     f"{line[:40]!r}", "corrupt")
             if not any(rest.strip() for rest in lines[k + 1:]):
                 raise SondeFileError(path, f"truncated file: last line {k + 1} is "
                                      f"{line[:40]!r}", "truncated")
@@ -209,6 +212,9 @@ def read_avaps_d(
         i = bad[0]
         ln = row_lines[i]
         r = rows[i]
+        if len(r) == _NFIELDS:  # all fields there: the status field itself is bad
+            raise SondeFileError(path, f"corrupt data line {ln}: status field {r[1]!r} is not "
+                                 "a letter and two digits (e.g. 'S00')", "corrupt")
         if i == len(rows) - 1 or truncated_end:
             raise SondeFileError(
                 path, f"truncated file: data line {ln} has {len(r)} of {_NFIELDS} fields"
