@@ -70,15 +70,19 @@ class Checker:
             raise ConfigError("invalid configuration:\n  " + "\n  ".join(self.errors))
 
 
-def check_writable(out_dir) -> None:
+def check_writable(out_dir, report: str | None = None) -> None:
     """The run directory can be created and written, or `ConfigError` naming it (before any
-    work: nothing is computed for a run that could not be saved)."""
+    work: nothing is computed for a run that could not be saved). `report`: the file the run
+    writes last; a stale one from an earlier run in the same directory is removed now, so
+    that an interrupted run never leaves new files beside an old report."""
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         probe = out_dir / ".write_probe"
         probe.write_text("")
         probe.unlink()
+        if report:
+            (out_dir / report).unlink(missing_ok=True)
     except OSError as err:
         raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
 

@@ -166,3 +166,14 @@ def test_loop_settings_that_used_to_escape_validation_are_refused(override, mess
         cfg = compose(config_name="loop", overrides=["data=x", override])
     with pytest.raises(ConfigError, match=message):
         settings_from_config(cfg)
+
+
+def test_a_reused_run_directory_never_shows_new_figures_beside_an_old_report(tmp_path):
+    """Issue 14, item 6: the stale report of an earlier run is removed once the settings are
+    valid, so an interrupted run leaves no old report beside its new figures."""
+    from dropjax.validate import check_writable
+
+    (tmp_path / "loop_report.json").write_text("{}")
+    (tmp_path / "keep.png").write_text("")
+    check_writable(tmp_path, "loop_report.json")
+    assert not (tmp_path / "loop_report.json").exists() and (tmp_path / "keep.png").exists()

@@ -101,7 +101,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     from dropjax.simconfig import check_writable
 
     st = settings_from_config(cfg)
-    check_writable(out_dir)
+    check_writable(out_dir, "loop_report.json")
     sonde_params = (OmegaConf.to_container(cfg.sonde_params)
                     if cfg.sonde_params is not None else None)
     result = run_loop(_source(cfg.data), _source(cfg.holdout), st, kind=str(cfg.kind),

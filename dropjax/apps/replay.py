@@ -109,7 +109,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     from dropjax.sounding import SoundingError
 
     st = settings(cfg)
-    check_writable(out_dir)
+    check_writable(out_dir, str(cfg.output.json))
     timing = {}
     t0 = time.perf_counter()
     batch_read = io.read_batch(_source(cfg.data), kind=str(cfg.kind), mixed="keep")

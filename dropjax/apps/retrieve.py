@@ -87,7 +87,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     from dropjax.simconfig import ConfigError, check_writable
 
     st, law, sp = settings(cfg)
-    check_writable(out_dir)
+    check_writable(out_dir, str(cfg.output.json))
     t0 = time.perf_counter()
     src = [str(x) for x in cfg.data] if OmegaConf.is_list(cfg.data) else str(cfg.data)
     batch = io.read_batch(src, kind=str(cfg.kind), mixed="keep")

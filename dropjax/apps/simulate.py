@@ -138,6 +138,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     # field's extent stands in for the field itself)
     probe = _probe_grid(fcfg) if gridded else None
     build_simulation(cfg, gridded_wind=probe)
+    check_writable(out_dir, "summary.json")  # valid: a stale summary of an earlier run goes
 
     field_ds = grid = None
     if gridded:
