@@ -217,3 +217,20 @@ def test_d_file_reasons_say_what_is_wrong(tmp_path):
     bad.write_text("\n".join(lines) + "\n")
     with pytest.raises(io.SondeFileError, match="status field 'Q9x' is not a letter"):
         io.read_avaps_d(bad)
+
+
+def test_the_units_of_every_variable_are_read(qc):
+    """Issue 14, item 2: not only p, T, RH - a fall rate in 'furlongs/fortnight' is refused,
+    an altitude declared in feet is converted."""
+    path, mutate = qc
+    ref = io.read_qc(path)
+    with netCDF4.Dataset(path, "a") as nc:
+        nc.variables["gpsalt"].setncattr("units", "ft")
+    mutate("gpsalt", lambda x, ok: np.where(ok, x * 3.28084, x))
+    ds = io.read_qc(path)
+    np.testing.assert_allclose(ds["z"].values, ref["z"].values, atol=0.01)
+    with netCDF4.Dataset(path, "a") as nc:
+        nc.variables["dz"].setncattr("units", "furlongs/fortnight")
+    with pytest.raises(io.SondeFileError, match=r"'dz' has units 'furlongs/fortnight'") as err:
+        io.read_qc(path)
+    assert err.value.code == "bad_units"

@@ -121,9 +121,26 @@ def parse_time_units(units: str, path="time") -> tuple[np.datetime64, float]:
                              "bad_units") from None
 
 
+# The other variables are used as they are: their units must say so (when they say anything).
+_SPEED = {"m/s": (1.0, 0.0), "m s-1": (1.0, 0.0), "m.s-1": (1.0, 0.0), "meters/second": (1.0, 0.0),
+          "km/h": (1 / 3.6, 0.0), "knots": (0.514444, 0.0), "kt": (0.514444, 0.0)}
+_LENGTH = {"m": (1.0, 0.0), "meters": (1.0, 0.0), "meter": (1.0, 0.0), "metres": (1.0, 0.0),
+           "km": (1000.0, 0.0), "ft": (0.3048, 0.0), "feet": (0.3048, 0.0)}
+_ANGLE = {"degree": (1.0, 0.0), "degrees": (1.0, 0.0), "deg": (1.0, 0.0),
+          "degrees_north": (1.0, 0.0), "degrees_east": (1.0, 0.0), "degree_north": (1.0, 0.0),
+          "degree_east": (1.0, 0.0)}
+_UNIT_CONVERSIONS.update({"dz": _SPEED, "u_wind": _SPEED, "v_wind": _SPEED, "w_wind": _SPEED,
+                          "gpsalt": _LENGTH, "alt": _LENGTH, "lat": _ANGLE, "lon": _ANGLE})
+_OPTIONAL_UNITS = {"dz", "u_wind", "v_wind", "w_wind", "gpsalt", "alt", "lat", "lon"}
+
+
 def _convert(name: str, values: np.ndarray, units: str | None, path) -> np.ndarray:
+    """To SI by the variable's `units` (every variable of the layout; for the kinematic and
+    position ones a missing units attribute means SI, as ASPEN writes them)."""
     table = _UNIT_CONVERSIONS.get(name)
     if table is None:
+        return values
+    if name in _OPTIONAL_UNITS and not (units or "").strip():
         return values
     key = (units or "").strip().lower()
     if key not in table:
