@@ -82,8 +82,7 @@ def test_a_new_batch_of_the_same_shape_does_not_retrace():
     b2 = build_batch(_falls(3, "humidity", z0=3000.0, seed=5))
     # same padded shapes: pin the grid length and the number of saves
     b2 = type(b2)(**{**b2.__dict__, "n_save": b1.n_save})
-    if b1.params.air.log_rho.shape != b2.params.air.log_rho.shape:
-        pytest.skip("grid lengths differ")
+    assert b1.params.air.log_rho.shape == b2.params.air.log_rho.shape  # same padded grids
     fly(b1, law)
     n0 = integrate.simulate_batch._cache_size()
     fly(b2, law)

@@ -225,9 +225,10 @@ def fit_drag_law(batch: ReplayBatch, *, reynolds: bool = True, per_sonde: bool =
                                 "total_s": round(time.perf_counter() - t0, 3)})
 
 
-def _weighted(theta, batch, meas, kw):
-    """Residual vector (n, n_save) weighted so that its sum of squares is S x the loss."""
-    r, m = replay_residuals(theta, jnp.zeros(batch.n, theta.dtype), batch, meas, **kw)
+def _weighted(theta, batch, meas, kw, log_q=None):
+    """Residuals (n, M) weighted so that their sum of squares is S x the loss (no prior)."""
+    log_q = jnp.zeros(batch.n, theta.dtype) if log_q is None else log_q
+    r, m = replay_residuals(theta, log_q, batch, meas, **kw)
     w = m / jnp.maximum(jnp.sum(m, axis=1, keepdims=True), 1.0)
     return r * jnp.sqrt(w)
 
@@ -297,13 +298,14 @@ def _clustered_cov(theta, log_q, batch, meas, kw, n_par: int = 2) -> np.ndarray:
     the delta method maps ln cd_scale to cd_scale."""
     def rw(th):
         th = jnp.concatenate([th, theta[n_par:]]) if n_par < 2 else th
-        r, m = replay_residuals(th, log_q, batch, meas, **kw)
-        w = m / jnp.maximum(jnp.sum(m, axis=1, keepdims=True), 1.0)
-        return r * jnp.sqrt(w), jnp.sqrt(w)
+        return _weighted(th, batch, meas, kw, log_q)
+
+    def value_twice(t):
+        v = rw(t)
+        return v, v
 
     th = theta[:n_par]
-    r, _ = rw(th)
-    J = jax.jacfwd(lambda t: rw(t)[0])(th)        # (n, n_save, p)
+    J, r = jax.jacfwd(value_twice, has_aux=True)(th)   # one pass: (n, M, p) and (n, M)
     r, J = np.asarray(r, float), np.asarray(J, float)
     S = r.shape[0]
     H = np.einsum("skp,skq->pq", J, J) / S
