@@ -4,7 +4,9 @@
 data: ???            # the fitting sondes: a file, a folder, a glob, or a list of them
 holdout: null        # optional held-out sondes (same forms); null: cross-validation only
 kind: qc             # qc | avaps_d | both (D files need sonde_params)
-mixed: reject        # reject | keep: sondes of another type (mass, area, CD) than the batch's
+mixed: keep          # keep | reject: sondes of another type (mass, area, CD) than the most
+                     # common one (keep: each sonde flies its own m, A, CD; a drag law per type
+                     # where the data ask for it: drag_scale_by_type)
 sonde_params: null   # for D files: {mass_kg: 0.32, chute_area_m2: 0.09, drag_coef: 0.61}
 
 baseline:
@@ -23,7 +25,8 @@ samples:
   min_samples: 100          # fewer usable samples: the sonde is listed as rejected
   thin: 1
 
-candidates: [air_density, humidity, drag_scale, drag_vs_reynolds, vertical_air_motion,
+candidates: [air_density, humidity, drag_scale, drag_vs_reynolds, drag_scale_by_type,
+             vertical_air_motion,
              vertical_acceleration, pendulum, release_transient, gps_noise, sonde_drag_scatter]
 
 criterion:
@@ -42,10 +45,19 @@ effects:
   pendulum_band_hz: [0.1, 0.9]
   pendulum_window_s: 60.0
 
+fit:
+  loss: l2             # l2 | huber: Huber's M-estimate (raw D files with GPS spikes)
+  huber_k: 1.345       # Huber's threshold in robust SDs (1.4826 MAD) of the residual
+
 horizontal: true       # the horizontal residual (sonde velocity vs the lagged wind)
 figures: true
 
 hydra:
+  callbacks:
+    validate:       # every setting checked before Hydra creates the run (or sweep) folder
+      _target_: dropjax.validate.ValidateFirst
+      check: dropjax.apps.loop.check_settings
+      app: dropjax-loop
   run:
     dir: outputs/loop/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:

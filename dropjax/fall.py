@@ -38,19 +38,19 @@ from .constants import G
 
 __all__ = [
     "RE_REF",
-    "mass_ratio",
-    "terminal_speed",
-    "terminal_speed_k",
+    "DragLaw",
+    "DragLawError",
+    "DragLawFile",
     "cd_from_fall_speed",
     "chute_diameter",
-    "reynolds_number",
     "effective_gravity",
-    "DragLaw",
-    "DragLawFile",
-    "DragLawError",
     "fall_speed",
     "fall_speed_from_log_k",
+    "mass_ratio",
+    "reynolds_number",
     "sutherland_mu",
+    "terminal_speed",
+    "terminal_speed_k",
 ]
 
 #: Reference Reynolds number of the CD(Re) law: about a RD41's Re near the surface (2.2e5).
@@ -133,7 +133,7 @@ class DragLaw:
 
         if reynolds is None:
             reynolds = bool(np.any(np.asarray(beta) != 0.0))
-        f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+        f = lambda x: jnp.asarray(x, dtype=dtype)
         return cls(cd_scale=f(cd_scale), beta=f(beta), re_ref=f(re_ref), reynolds=reynolds)
 
     def cd(self, cd, re=None):
@@ -198,7 +198,10 @@ class DragLawFile:
     - `laws`: sonde type ('RD41', 'mini', ..., or 'default') -> dict with `cd_scale`, `beta`,
       and optionally `cov` (2 x 2 covariance of (cd_scale, beta)) and `n_sondes`.
     - `re_ref`: the reference Reynolds number; `density`: the density the law was fitted with
-      ('dry', 'moist'); `source`: where it came from (free text).
+      ('dry', 'moist', 'isa', 'constant'); `source`: where it came from (free text).
+    - `model`: what else the fit found, for people and for checks, not used by the fall law
+      (the loop writes its effects, the w profile with its standard error, the per-sonde
+      scatter and the noise model here); read back as written.
     """
 
     laws: dict
@@ -206,6 +209,7 @@ class DragLawFile:
     density: str = "dry"
     source: str = ""
     path: str = ""
+    model: dict = dataclasses.field(default_factory=dict)
 
     FORMAT = 1
 
@@ -238,7 +242,8 @@ class DragLawFile:
                 "form": "CD_eff = CD x cd_scale x (Re / re_ref)^beta; Re = rho V d / mu, "
                         "d = sqrt(4 A / pi), mu from Sutherland's law; CD, A, m from the file",
                 "re_ref": float(self.re_ref), "density": self.density, "source": self.source,
-                "laws": {k: _plain_law(v) for k, v in self.laws.items()}}
+                "laws": {k: _plain_law(v) for k, v in self.laws.items()},
+                **({"model": self.model} if self.model else {})}
 
     def write(self, path) -> Path:
         """Write as YAML (atomically: `output.atomic_write`)."""
@@ -284,8 +289,11 @@ class DragLawFile:
                 if k in e:
                     entry[k] = e[k]
             laws[str(name)] = entry
+        model = doc.get("model") or {}
+        if not isinstance(model, dict):
+            raise DragLawError(f"{p}: model = {model!r}: must be a mapping")
         return cls(laws=laws, re_ref=re_ref, density=str(doc.get("density", "dry")),
-                   source=str(doc.get("source", "")), path=str(p))
+                   source=str(doc.get("source", "")), path=str(p), model=model)
 
 
 def _number(v, path, key, lo=-math.inf, hi=math.inf) -> float:

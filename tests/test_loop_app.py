@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from dropjax.fall import DragLawFile
 from dropjax.io import write_aspen_qc_like
 from dropjax.io.synthetic import synthetic_fall, write_synthetic_set
 from dropjax.loop import CriterionSettings, LoopError, LoopSettings, run_loop, write_report_atomic
@@ -81,7 +82,7 @@ def sets(tmp_path_factory):
 
 
 def test_loop_survives_every_file_level_problem(sets):
-    r = run_loop(sets["root"] / "mixed", sets["root"] / "hold", SETTINGS,
+    r = run_loop(sets["root"] / "mixed", sets["root"] / "hold", SETTINGS, mixed="reject",
                  log=lambda *a: None).report
     got = {Path(x["path"]).name: x["code"] for x in r["data"]["fit"]["rejected"]}
     assert got == sets["expected"]
@@ -127,8 +128,15 @@ def test_app_end_to_end(sets, tmp_path):
         assert key in step
     z = np.array(rep["w_profile"]["z_m"])
     assert len(rep["w_profile"]["w_ms"]) == z.size and np.all(np.diff(z) <= 500)
+    # mixed: keep (the default): the mini sonde is kept, every other bad file rejected
     assert {Path(x["path"]).name for x in rep["data"]["fit"]["rejected"]} == set(
-        sets["expected"])
+        sets["expected"]) - {"D20240813_230006QC.nc"}
+    assert rep["data"]["fit"]["types"] == {"RD41": 6, "mini": 1}
+    law = DragLawFile.read(run_dir / "drag_law.yaml")  # the loadable final model
+    assert set(law.types()) == {"RD41", "mini"} and law.model["effects"][0] == "drag_scale"
+    c = rep["steps"][0]["params"]["c"]
+    assert law.entry("RD41")["cd_scale"] == pytest.approx(1.0 / c, rel=1e-9)
+    assert 0 < law.entry("RD41")["se_cd_scale"] < 0.05
     for fig in ("residual_vs_height.png", "residual_spectra.png", "w_profile.png"):
         assert (run_dir / fig).stat().st_size > 1000
     assert rep["config"]["samples"]["skip_record_start_s"] == 10.0

@@ -14,26 +14,38 @@ pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not DATA.is_dir(), reason="shared real data not present")]
 
 
-@pytest.fixture(scope="module")
-def report():
+def _run(mixed):
     st = LoopSettings()
     # the app's default: skip ASPEN's dz filter edge at the start of each record
     st = dataclasses.replace(st, features=dataclasses.replace(st.features,
                                                               skip_record_start_s=10.0))
     return run_loop(str(DATA / "HALO" / "2024*" / "Level_1" / "*QC.nc"),
                     [str(DATA / "HALO" / "2020*" / "Level_1" / "*QC.nc"),
-                     str(DATA / "P3" / "2020*" / "Level_1" / "*QC.nc")], st,
-                    log=lambda *a: None).report
+                     str(DATA / "P3" / "2020*" / "Level_1" / "*QC.nc")], st, mixed=mixed,
+                    log=lambda *a: None)
 
 
-def test_real_falls_drag_scale_reynolds_then_sonde_scatter(report):
+@pytest.fixture(scope="module")
+def result():
+    return _run("reject")  # the RD41 sondes only
+
+
+@pytest.fixture(scope="module")
+def report(result):
+    return result.report
+
+
+def test_real_falls_reynolds_law_then_sonde_scatter(report, result):
     r = report
     assert len(r["data"]["fit"]["sondes"]) == 22
     codes = sorted(x["code"] for x in r["data"]["fit"]["rejected"])
     assert codes == ["mixed_sonde_type", "mixed_sonde_type", "never_fell", "partial_fall"]
     assert len(r["data"]["holdout"]["sondes"]) == 5
-    # a drag scale, its growth with height as a Reynolds-number dependence, sonde scatter
-    assert r["effects_added"] == ["drag_scale", "drag_vs_reynolds", "sonde_drag_scatter"]
+    # a drag scale growing with height as a Reynolds-number dependence, then sonde scatter
+    assert r["effects_added"] == ["drag_vs_reynolds", "sonde_drag_scatter"]
+    law = result.drag_law.entry("RD41")  # drag_law.yaml: the replay's fit gives 0.908, 0.20
+    assert law["cd_scale"] == pytest.approx(0.908, abs=0.01) and 0.005 < law["se_cd_scale"] < 0.03
+    assert law["beta"] == pytest.approx(0.20, abs=0.03) and 0.02 < law["se_beta"] < 0.1
     beta = r["final_model"]["effects"]["drag_vs_reynolds"]["beta"]
     assert 0.12 < beta < 0.27            # CD ~ Re^0.2
     cd = [b["cd_effective_median"] for b in r["drag_by_height"]]
@@ -49,3 +61,19 @@ def test_real_falls_drag_scale_reynolds_then_sonde_scatter(report):
     assert ab["isa"]["significant"] and ab["constant"]["significant"]
     # horizontal: the point model's lag |w_s|/g is what ASPEN's winds and the track show
     assert r["horizontal"]["fit"]["k_fit"] == pytest.approx(1.0, abs=0.15)
+
+
+def test_real_falls_with_the_mini_sondes_kept():
+    """The default (mixed: keep) adds the two mini sondes of 2024-08-31: they fall slower
+    against their files' settings than the RD41s do, which a CD ~ Re^beta law with beta > 0
+    cannot give them (their Re is lower), so a shared w profile wins the first step. A finding
+    of the data, recorded here so that a change of it is seen."""
+    r = _run("keep").report
+    assert r["data"]["fit"]["types"] == {"RD41": 22, "mini": 2}
+    assert r["effects_added"][0] == "vertical_air_motion"
+    means = {p["source_file"]: p["mean_before_ms"] for p in r["per_sonde"]
+             if p["set"].startswith("fit")}
+    ty = {s["source_file"].split("/")[-1]: s["type_label"] for s in r["data"]["fit"]["sondes"]}
+    mini = [m for f, m in means.items() if ty[f] == "mini"]
+    rd41 = [m for f, m in means.items() if ty[f] == "RD41"]
+    assert max(mini) < min(sorted(rd41)[2:])  # slower than all but two RD41s

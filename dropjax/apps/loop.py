@@ -3,7 +3,10 @@
     dropjax-loop data='../shared/data/real/pydropsonde_example/HALO/2024*/Level_1/*QC.nc' \
         holdout='[../shared/data/real/pydropsonde_example/HALO/2020*/Level_1/*QC.nc,../shared/data/real/pydropsonde_example/P3/2020*/Level_1/*QC.nc]'
 
-Writes `loop_report.json` (atomically, last) and the figures into the Hydra run directory.
+Writes `drag_law.yaml` (the final model's drag law per sonde type with its covariance, which
+`drag_law=fitted drag_law.file=PATH` loads in dropjax-simulate, dropjax-replay and
+dropjax-retrieve), the figures and `loop_report.json` (atomically, last) into the Hydra run
+directory.
 Bad files are listed in the report with their reasons; a batch without two usable sondes, or
 a bad setting, stops with one message and exit status 2, before anything is written. Every
 setting is checked (`dropjax.simconfig.Checker`) before any work.
@@ -69,7 +72,9 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
                           re_ref=num("effects.re_ref"), w_ridge=num("effects.w_ridge"),
                           transient_tau_max_s=num("effects.transient_tau_max_s"),
                           pendulum_band_hz=band,
-                          pendulum_window_s=num("effects.pendulum_window_s"))
+                          pendulum_window_s=num("effects.pendulum_window_s"),
+                          loss=str(plain.get("fit", {}).get("loss", "l2")),
+                          huber_k=num("fit.huber_k") if "fit" in plain else 1.345)
     dc = CriterionSettings
     crit = CriterionSettings(folds=whole("criterion.folds", dc.folds), z=num("criterion.z"),
                              min_rel_gain=num("criterion.min_rel_gain"),
@@ -115,6 +120,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         except Exception as err:  # a figure must not cost the report
             report.setdefault("warnings", []).append(f"figures failed: {err}")
     report["figures"] = figures
+    result.drag_law.write(out_dir / "drag_law.yaml")
+    report["drag_law_file"] = "drag_law.yaml"
     write_report_atomic(report, out_dir / "loop_report.json")
     return report
 

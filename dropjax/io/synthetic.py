@@ -261,12 +261,14 @@ def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.
                    chute_area_m2: float = SONDES["RD41"]["area"],
                    drag_coef: float = SONDES["RD41"]["cd"],
                    launch_time: str = "2024-08-13T12:00:00.000", sonde_id: str = "900000000",
-                   u: float = 6.0, v: float = -2.0) -> xr.Dataset:
+                   u: float = 6.0, v: float = -2.0,
+                   declared_mass_kg: float | None = None) -> xr.Dataset:
     """One synthetic measured fall (the readers' layout, ``file_kind='synthetic'``) with the
     hidden ``effect`` (see the module docstring); ``params`` override its defaults. The
     generator's draws, in order: the warm offset (when ``dT0`` is None), the sonde's factor
     (``sonde_drag_scatter``), the red w (:func:`ar1_series`), the pendulum phase, the white
-    noise (``gps_noise``)."""
+    noise (``gps_noise``). ``declared_mass_kg``: the mass the file's attributes (and ASPEN's
+    w_wind) say, when it is not the one the sonde falls with (default: the same)."""
     effect = None if effect in (None, "control", "air_density") else effect
     if effect is not None and effect not in HIDDEN_EFFECTS:
         raise ValueError(f"effect = {effect!r}: choose one of {HIDDEN_EFFECTS}")
@@ -301,10 +303,11 @@ def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.
     n = vz.size
     vz = vz + white[:n]
     _, _, p, T, rh = _terminal(z, atm, None, prm, mass_kg, chute_area_m2, drag_coef)
-    V_aspen = fall.terminal_speed(mass_kg, rho_dry(p, T, R_SYN), chute_area_m2, drag_coef, G)
+    m_file = mass_kg if declared_mass_kg is None else declared_mass_kg
+    V_aspen = fall.terminal_speed(m_file, rho_dry(p, T, R_SYN), chute_area_m2, drag_coef, G)
     return _drifting_sonde(np.arange(n) * dt, dt, z, p, T, rh, vz, vz + V_aspen, u, v, 13.0,
                            -57.0, launch_time,
-                           _attrs(sonde_id, mass_kg, chute_area_m2, drag_coef,
+                           _attrs(sonde_id, m_file, chute_area_m2, drag_coef,
                                   f"synthetic, hidden effect {effect}"))
 
 

@@ -1,8 +1,10 @@
 """Cross-validation by sonde and the criterion's gains.
 
 K-fold cross-validation by sonde: a fold's sondes are held out whole, the model is fitted on
-the other sondes and predicts the held-out ones (``fit.predict_heldout``: local parameters of
-a held-out sonde are fitted on other samples of it than they score). Residuals at 2-4 Hz are
+the other sondes and predicts the held-out ones (``fit.predict_heldout`` with
+``factors=False``: per-sonde factors are not fitted to a held-out sonde at all, so the shared
+part is what is scored; per-sonde additive terms such as the pendulum's amplitudes are fitted
+on other samples of the held-out sonde than they score). Residuals at 2-4 Hz are
 strongly autocorrelated, so samples are not independent; sondes are, and the gains are judged
 across sondes: per held-out sonde the MSE of its residual, score = mean over sondes of
 log MSE_s, gain = mean over sondes of log(MSE_s current / MSE_s candidate) with the SE of the
@@ -79,7 +81,7 @@ def cross_validate(folds: Folds, inits: list) -> CVResult:
     fits = []
     for (train, test, mask), init in zip(folds.items, inits):
         m = fit_model(init, train)
-        p = predict_heldout(m, test)
+        p = predict_heldout(m, test, factors=False)
         pred[mask] = p
         nll[mask] = noise_nll(test.meas - p, test, m.noise)
         fits.append(m)

@@ -13,6 +13,7 @@ faster than ``min_fall_speed`` (which drops the splash and the last samples on t
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -108,9 +109,19 @@ class SondeInfo:
     z_top_m: float
     t_first_s: float
 
+    @property
+    def type_label(self) -> str:
+        """The sonde type's name (the file's ``sonde_type``), or one made of its fall-model
+        settings where the file names none ('', 'other', 'unknown')."""
+        if self.sonde_type not in ("", "other", "unknown"):
+            return self.sonde_type
+        return f"m{self.mass_kg:.3f}kg_A{self.chute_area_m2:.4f}m2_CD{self.drag_coef:.2f}"
+
     def as_dict(self) -> dict:
-        return {k: (float(v) if isinstance(v, (np.floating, float)) else v)
-                for k, v in self.__dict__.items()}
+        out = {k: (float(v) if isinstance(v, (np.floating, float)) else v)
+               for k, v in self.__dict__.items()}
+        out["type_label"] = self.type_label
+        return out
 
 
 _ARRAYS = ("sonde", "t", "z", "p", "T", "rh", "vz", "az", "rho_dry", "rho_moist", "rho_isa",
@@ -191,6 +202,20 @@ class FallSamples:
         """The samples where ``keep`` is true (sonde infos are kept whole)."""
         keep = np.asarray(keep, dtype=bool)
         return FallSamples(**{k: getattr(self, k)[keep] for k in _ARRAYS}, sondes=self.sondes)
+
+    def with_meas(self, meas) -> FallSamples:
+        """The same samples with the measured fall speed replaced by ``meas`` (m/s, positive
+        down): the pseudo-observations of the robust fit."""
+        return dataclasses.replace(self, vz=-np.asarray(meas, float))
+
+    def type_counts(self) -> dict[str, int]:
+        """Sondes per type label, most common first (ties by name)."""
+        present = {int(s) for s in self.sonde_ids}
+        c: dict[str, int] = {}
+        for i in self.sondes:
+            if i.index in present:
+                c[i.type_label] = c.get(i.type_label, 0) + 1
+        return dict(sorted(c.items(), key=lambda kv: (-kv[1], kv[0])))
 
     def sonde_slices(self) -> dict[int, np.ndarray]:
         """sonde index -> sample indices (in time order)."""

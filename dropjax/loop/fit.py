@@ -24,26 +24,17 @@ import numpy as np
 from .effects import EFFECTS, Model, fit_noise, predict, predict_parts, sonde_factor
 from .features import FallSamples
 
-__all__ = ["fit_local", "fit_model", "fit_shared", "levenberg_marquardt", "predict_heldout"]
+__all__ = ["fit_local", "fit_model", "fit_shared", "levenberg_marquardt", "predict_heldout",
+           "robust_scale", "shared_covariance"]
 
 
 # --------------------------------------------------------------------------- shared fit
-def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
-    """Least-squares fit of the shared parameters (local ones held), in place.
-
-    **Arguments:**
-
-    - `model`: the model (its shared parameters are the starting point).
-    - `S`: the samples to fit.
-    - `max_nfev`: iterations of the Levenberg-Marquardt fit (per start).
-
-    **Returns:** `model`, fitted. Effects with a projector (linear parameters) are solved for
-    each value of the others; effects with extra starts (a fresh ``release_transient``: not
-    convex in tau) are fitted from each and the best is kept.
-    """
+def _objective(model: Model, S: FallSamples):
+    """``(nl, set_x, residual)``: the nonlinear shared parameters ``[(effect, names)]``, a
+    setter of their vector, and the least-squares residual (model - measured, then the
+    projectors' ridge rows) with the linear parameters projected out for the current values."""
     meas = S.meas
-    effs = model.effect_objects()
-    projectors = {e.name: e.projector(model, S) for e in effs}
+    projectors = {e.name: e.projector(model, S) for e in model.effect_objects()}
     proj = [p for p in projectors.values() if p is not None]
     nl = [(n, names) for n, names in model.shared_layout() if projectors[n] is None]
 
@@ -65,6 +56,67 @@ def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
             rows += extra
         return np.concatenate([c, *rows])
 
+    return nl, set_x, residual
+
+
+def shared_covariance(model: Model, S: FallSamples, shared_only_resid=None):
+    """Sonde-clustered (sandwich) covariance of the nonlinear shared parameters at the fit.
+
+    **Arguments:**
+
+    - `model`: a model fitted to `S` (it is left as it was).
+    - `S`: the fitting samples.
+    - `shared_only_resid`: optional residual (measured - model) of the model without its
+      per-sonde terms; the clusters' scores use it, so a shared parameter's uncertainty
+      includes the sondes' scatter about the shared law (what a new sonde sees).
+
+    **Returns:** ``(names, cov)``: ``"effect.parameter"`` names and their covariance,
+    (J'J)^-1 (sum_s J_s' r_s r_s' J_s) (J'J)^-1 x G / (G - 1) over the G sondes, J the
+    forward-difference Jacobian of the projected residual (variable projection: the linear
+    parameters' uncertainty is accounted for in the nonlinear ones').
+    """
+    m = model.copy()
+    nl, set_x, residual = _objective(m, S)
+    if not nl:
+        return [], np.zeros((0, 0))
+    x = np.concatenate([np.asarray(m.shared[n], float) for n, _ in nl])
+    names = [f"{n}.{nm}" for n, nms in nl for nm in nms]
+    r = residual()
+    J = np.empty((r.size, x.size))
+    for j in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[j]))
+        xj = x.copy()
+        xj[j] += h
+        set_x(xj)
+        J[:, j] = (residual() - r) / h
+    set_x(x)
+    r_data = r[:S.n] if shared_only_resid is None else -np.asarray(shared_only_resid, float)
+    bread = np.linalg.pinv(J.T @ J)
+    meat = np.zeros((x.size, x.size))
+    slices = S.sonde_slices()
+    for idx in slices.values():
+        ok = idx[np.isfinite(r_data[idx])]
+        g = J[ok].T @ r_data[ok]
+        meat += np.outer(g, g)
+    G = len(slices)
+    cov = bread @ meat @ bread * (G / (G - 1) if G > 1 else 1.0)
+    return names, cov
+
+
+def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
+    """Least-squares fit of the shared parameters (local ones held), in place.
+
+    **Arguments:**
+
+    - `model`: the model (its shared parameters are the starting point).
+    - `S`: the samples to fit.
+    - `max_nfev`: iterations of the Levenberg-Marquardt fit (per start).
+
+    **Returns:** `model`, fitted. Effects with a projector (linear parameters) are solved for
+    each value of the others; effects with extra starts (a fresh ``release_transient``: not
+    convex in tau) are fitted from each and the best is kept.
+    """
+    nl, set_x, residual = _objective(model, S)
     if not nl:
         residual()
         return model
@@ -203,24 +255,8 @@ def fit_local(model: Model, S: FallSamples, fit_mask=None, rounds: int = 2) -> M
     return model
 
 
-def fit_model(model: Model, S: FallSamples, rounds: int = 3) -> Model:
-    """Fit a model to ``S``.
-
-    **Arguments:**
-
-    - `model`: the model (a copy is fitted, warm-started from its parameters).
-    - `S`: the samples.
-    - `rounds`: alternations of the shared and the local fit when there are local parameters.
-
-    **Returns:** the fitted copy. Effects prepare first (a pendulum without a frequency gets
-    it from the residual spectrum of the model without it); the noise model is fitted to the
-    residual at the end.
-    """
-    m = model.copy()
-    for e in m.effect_objects():
-        e.prepare_fit(m, S, lambda mm: fit_model(mm, S, rounds=rounds))
-    for e in _local_effects(m):
-        e.ensure_local(m, S)
+def _fit_prepared(m: Model, S: FallSamples, rounds: int) -> None:
+    """Backfit the local and the shared parameters of a prepared model to ``S``, in place."""
     if m.has_local:
         for _ in range(rounds):
             fit_local(m, S)
@@ -228,25 +264,74 @@ def fit_model(model: Model, S: FallSamples, rounds: int = 3) -> Model:
         fit_local(m, S)
     else:
         fit_shared(m, S)
+
+
+def robust_scale(resid) -> float:
+    """The residual's robust standard deviation, 1.4826 x its median absolute deviation."""
+    r = np.asarray(resid, float)
+    r = r[np.isfinite(r)]
+    return float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else 0.0
+
+
+def fit_model(model: Model, S: FallSamples, rounds: int = 3, huber_iters: int = 8) -> Model:
+    """Fit a model to ``S``.
+
+    **Arguments:**
+
+    - `model`: the model (a copy is fitted, warm-started from its parameters).
+    - `S`: the samples.
+    - `rounds`: alternations of the shared and the local fit when there are local parameters.
+    - `huber_iters`: with ``settings.loss = 'huber'``, the iterations of Huber's
+      modified-residual algorithm (Huber 1981, sec. 7.8): least squares on the
+      pseudo-observations prediction + psi(residual), psi clipping at ``huber_k`` robust SDs
+      (1.4826 MAD), whose fixed point is Huber's M-estimate. It needs no weights in the
+      linear solves, so every effect's fit (projections, per-sonde solves) is used unchanged.
+
+    **Returns:** the fitted copy. Effects prepare first (a pendulum without a frequency gets
+    it from the residual spectrum of the model without it); the noise model is fitted to the
+    residual at the end.
+    """
+    m = model.copy()
+    for e in m.effect_objects():
+        e.prepare_fit(m, S, lambda mm: fit_model(mm, S, rounds=rounds, huber_iters=huber_iters))
+    for e in _local_effects(m):
+        e.ensure_local(m, S)
+    _fit_prepared(m, S, rounds)
+    if m.settings.loss == "huber":
+        x_prev = m.pack()
+        for _ in range(huber_iters):
+            pred = predict(m, S)
+            r = S.meas - pred
+            c = m.settings.huber_k * robust_scale(r)
+            if not c > 0:
+                break
+            _fit_prepared(m, S.with_meas(pred + np.clip(r, -c, c)), rounds)
+            x = m.pack()
+            if x.size == 0 or np.max(np.abs(x - x_prev)) < 1e-6:
+                break
+            x_prev = x
     resid = S.meas - predict(m, S)
     m.noise = fit_noise(resid, S, m.noise.get("kind", "ar1"), init=m.noise)
     return m
 
 
-def predict_heldout(model: Model, S: FallSamples) -> np.ndarray:
+def predict_heldout(model: Model, S: FallSamples, factors: bool = True) -> np.ndarray:
     """Fall speed predicted for held-out sondes ``S``.
 
     Shared parameters as fitted. Local ones are never fitted on the samples they predict:
     each local effect fits itself on other samples of the held-out sonde than it scores
     (a factor q_s: on the other half of the fall in time; pendulum amplitudes: on the other
-    parity of the interleaved time blocks). **Returns:** one fall speed per sample (m/s).
+    parity of the interleaved time blocks). With ``factors=False`` (the cross-validation) the
+    per-sonde factors are not fitted at all (1: the shared law), so the shared part is what
+    is scored; the factors' own test is their split-half variance (``Effect.variance_test``).
+    **Returns:** one fall speed per sample (m/s).
     """
     V, add, _ = predict_parts(model, S)
     if not model.has_local:
         return predict(model, S)
     fac = None
     for e in _local_effects(model):
-        if e.local_kind == "factor":
+        if e.local_kind == "factor" and factors:
             f = e.heldout_factor(model, S, V, add)
             fac = f if fac is None else fac * f
     base = V + add if fac is None else fac * V + add

@@ -140,13 +140,41 @@ def _criterion(settings, S: FallSamples, n_folds: int) -> dict:
                             "log MSE_s; gain = mean log(MSE_s before / MSE_s after); "
                             "significant when gain > z SE (over sondes) and gain > "
                             "min_rel_gain; one-SE rule by parameter count",
+            "variance_effects": "per-sonde departures from the shared model "
+                                "(sonde_drag_scatter): the split-half between-sonde "
+                                "variance on the fitting sondes (Fisher z of the halves' "
+                                "correlation > z, and > min_rel_gain of the residual's "
+                                "mean square); added only when no mean effect is "
+                                "significant; never fitted to a held-out sonde to score it",
             "noise_effects": "held-out Gaussian log-likelihood of the residual's "
                              "innovations (AR(1) vs ARMA(1,1)); added only when no mean "
-                             "effect is significant",
+                             "or variance effect is significant",
             "z": settings.criterion.z, "min_rel_gain": settings.criterion.min_rel_gain,
             "local_parameters": f"fitted on one parity of {settings.features.block_s:g}"
                                 " s interleaved blocks of the held-out sonde, scored on "
                                 "the other"}
+
+
+def heldout_by_band(S: FallSamples, resid: dict, band_km: float = 2.0) -> list:
+    """Per ``band_km`` height band (from the surface to the top sample) of the evaluation
+    sondes: the mean and RMS residual (measured - model,
+    m/s) of the baseline (``before``), of the final model with its shared part only (no fit
+    to the held-out sondes: ``shared_only``) and with its per-sonde terms fitted on other
+    samples of each held-out sonde (``with_per_sonde_terms``), and the sondes in the band."""
+    out = []
+    top = float(np.max(S.z)) / 1e3 if S.n else 0.0
+    edges = np.arange(0.0, top + band_km, band_km)
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (S.z >= lo * 1e3) & (S.z < hi * 1e3)
+        if not sel.any():
+            continue
+        row = {"band_km": [float(lo), float(hi)], "n": int(sel.sum()),
+               "n_sondes": int(np.unique(S.sonde[sel]).size)}
+        for key in ("before", "shared_only", "with_per_sonde_terms"):
+            row[f"{key}_mean_ms"] = mean_finite(resid[key][sel])
+            row[f"{key}_rms_ms"] = rms_finite(resid[key][sel])
+        out.append(row)
+    return out
 
 
 def build_report(*, core: dict, settings, data, holdout, kind: str, mixed: str, S, H,
@@ -170,10 +198,11 @@ def build_report(*, core: dict, settings, data, holdout, kind: str, mixed: str, 
         "dropjax_loop_report": 1,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "data": {"fit": {"source": json_ready(data), "sondes": [i.as_dict() for i in S.sondes],
-                         "n_samples": S.n, "rejected": rejected},
+                         "n_samples": S.n, "rejected": rejected, "types": S.type_counts()},
                  "holdout": ({"source": json_ready(holdout),
                               "sondes": [i.as_dict() for i in H.sondes] if H is not None else [],
                               "n_samples": H.n if H is not None else 0,
+                              "types": H.type_counts() if H is not None else {},
                               "rejected": rejected_h} if has_h else None),
                  "kind": kind, "mixed": mixed},
         "settings": json_ready(dataclasses.asdict(settings)),
@@ -187,6 +216,9 @@ def build_report(*, core: dict, settings, data, holdout, kind: str, mixed: str, 
         "criterion": _criterion(settings, S, n_folds),
         **core,
         "bands_after_heldout": band_table(eval_S, resid["after_eval"]),
+        "heldout_by_band": heldout_by_band(eval_S, {
+            "before": resid["before_eval"], "shared_only": resid["shared_only_eval"],
+            "with_per_sonde_terms": resid["after_eval"]}),
         "per_sonde": _per_sonde([
             (S, resid["before_fit"], resid["after_cv"], "fit (cross-validated)"),
             (H, resid["before_eval"], resid["after_eval"], "holdout")]),

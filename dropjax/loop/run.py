@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .cv import make_folds
+from .cv import Folds, make_folds
+from .drag_law import loop_drag_law
 from .effects import Model, predict
 from .features import FallSamples, build_samples
 from .fit import predict_heldout
 from .report import build_report
-from .select import run_loop_on_samples
+from .select import predict_shared_only, run_loop_on_samples
 from .settings import LoopError, LoopSettings
 from .spectra import residual_spectrum
 
@@ -35,6 +36,7 @@ class LoopResult:
     resid_after_eval: np.ndarray
     eval_samples: FallSamples
     spectra: dict = field(default_factory=dict)
+    drag_law: object = None  # dropjax.fall.DragLawFile: the final model's drag law per type
 
 
 def _rejected_list(batch_rejected, errors, loop_rejected) -> list:
@@ -68,8 +70,18 @@ def _sonde_type(S: FallSamples) -> dict:
     return {"mass_kg": m_, "chute_area_m2": a_, "drag_coef": c_}
 
 
+def _cv_shared_only(S: FallSamples, cv, settings: LoopSettings) -> np.ndarray:
+    """The cross-validation's held-out prediction of each sonde with the shared part of its
+    fold's model only (no fit at all to the sonde)."""
+    folds = Folds(S, make_folds(S, settings.criterion.folds, settings.criterion.seed))
+    pred = np.full(S.n, np.nan)
+    for (_, test, mask), m in zip(folds.items, cv.fits):
+        pred[mask] = predict_shared_only(m, test)
+    return pred
+
+
 def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kind: str = "qc",
-             mixed: str = "reject", sonde_params: dict | None = None, log=print) -> LoopResult:
+             mixed: str = "keep", sonde_params: dict | None = None, log=print) -> LoopResult:
     """Run the loop on measured falls.
 
     **Arguments:**
@@ -78,9 +90,12 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
     - `holdout`: optional held-out sondes (same forms; of the fitting set's sonde type when
       `mixed='reject'`); without it the held-out numbers are those of the cross-validation.
     - `settings`: a :class:`LoopSettings`; `kind`, `mixed`, `sonde_params`: reader options
-      (``dropjax.io.read_batch``); `log`: a callable for progress lines.
+      (``dropjax.io.read_batch``; ``mixed='keep'``, the default, keeps every sonde type: each
+      sonde is modelled with its own m, A, CD, and ``drag_scale_by_type`` is a candidate);
+      `log`: a callable for progress lines.
 
-    **Returns:** a :class:`LoopResult` (``.report`` is what ``loop_report.json`` holds). Bad
+    **Returns:** a :class:`LoopResult` (``.report`` is what ``loop_report.json`` holds,
+    ``.drag_law`` what ``drag_law.yaml`` holds). Bad
     files are listed, never fatal; fewer than 2 usable fitting sondes raise :class:`LoopError`.
     """
     settings.validate()
@@ -103,6 +118,11 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
             warnings.append(f"holdout = {holdout!r}: no usable sonde; evaluated by "
                             "cross-validation instead")
             H = None
+        else:
+            new_types = sorted(set(H.type_counts()) - set(S.type_counts()))
+            if new_types:
+                warnings.append(f"holdout: sonde type(s) {new_types} not in the fitting data: "
+                                "predicted with the most common fitting type's drag law")
     t_read = time.perf_counter() - t0
     core, model, baseline, cv = run_loop_on_samples(S, H, settings, log=log)
     eval_S = H if H is not None else S
@@ -110,7 +130,10 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
              "before_eval": eval_S.meas - predict(baseline, eval_S),
              "after_eval": ((eval_S.meas - predict_heldout(model, eval_S)) if H is not None
                             else S.meas - cv.pred),
-             "after_cv": S.meas - cv.pred}
+             "after_cv": S.meas - cv.pred,
+             "shared_only_eval": eval_S.meas - (predict_shared_only(model, eval_S)
+                                                if H is not None else
+                                                _cv_shared_only(S, cv, settings))}
     spectra = {key: residual_spectrum(SS, resid[r]) for key, SS, r in (
         ("fit_before", S, "before_fit"), ("fit_after", S, "after_fit"),
         ("heldout_before", eval_S, "before_eval"), ("heldout_after", eval_S, "after_eval"))}
@@ -132,7 +155,11 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
                           rejected_h=rejected_h, resid=resid, spectra=spectra,
                           horizontal=horiz, warnings=warnings, n_folds=n_folds, t_read=t_read,
                           t_total=time.perf_counter() - t0)
+    law = loop_drag_law(model, S, core, source=f"dropjax-loop on {data!r} (effects: "
+                        f"{', '.join(model.effects) or 'none'})")
+    report["drag_law"] = law.as_dict()
     return LoopResult(report=report, model=model, baseline=baseline, fit_samples=S,
                       holdout_samples=H, resid_before_fit=resid["before_fit"],
                       resid_after_fit=resid["after_fit"], resid_before_eval=resid["before_eval"],
-                      resid_after_eval=resid["after_eval"], eval_samples=eval_S, spectra=spectra)
+                      resid_after_eval=resid["after_eval"], eval_samples=eval_S, spectra=spectra,
+                      drag_law=law)

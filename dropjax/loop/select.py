@@ -4,9 +4,19 @@
   MSE ratio) exceeds z SE and ``min_rel_gain``. Among the significant candidates, the
   one-standard-error rule picks the one with the fewest parameters whose gain is within one
   (paired, per-sonde) SE of the best one's.
+* Per-sonde departures from the shared model (role 'variance': ``sonde_drag_scatter``) are
+  never scored by fitting them to part of a held-out sonde, which would give them an edge no
+  shared effect can have: their between-sonde variance is tested on the fitting sondes
+  (``Effect.variance_test``: the split-half covariance over sondes, z SE and
+  ``min_rel_gain`` of the residual's mean square), and they are added only in a step where no
+  shared mean effect is significant: the shared part first, the scatter around it after.
 * Noise effects (role 'noise') do not change the mean: they are scored by the held-out
   Gaussian log-likelihood of the residual's innovations (same paired rule), and are added only
-  in a step where no mean effect is significant.
+  in a step where no mean or variance effect is significant.
+* An effect that another nests is not a candidate once the other is in (``drag_scale`` after
+  ``drag_vs_reynolds``, which has its own scale: ``Effect.why_not``); ``drag_scale_by_type``
+  fits the types' differences only and ``sonde_drag_scatter`` has geometric mean 1, so
+  neither nests the shared scale.
 * Add the chosen effect, refit everything, repeat until no candidate is significant (or
   ``max_steps``). Effects in the baseline that can be ablated (``Effect.has_ablation``) are
   ablated from the final model and reported.
@@ -33,7 +43,7 @@ def _z(g: float, se: float):
 
 
 def _candidate_entry(name, model, cur: CVResult, cand: CVResult | None, crit, note="",
-                     counts=(1, 1.0)) -> dict:
+                     counts=(1, 1.0), S: FallSamples | None = None) -> dict:
     """One candidate's line of a step: its parameter counts and criterion values."""
     eff = EFFECTS[name]
     n_sh, n_loc = eff.param_counts(model, counts[1])
@@ -50,6 +60,14 @@ def _candidate_entry(name, model, cur: CVResult, cand: CVResult | None, crit, no
     if eff.role == "noise":
         sig = bool(ng > crit.z * nse and ng > 0)
         e["criterion"] = "held-out log-likelihood of the innovations, mean over sondes"
+    elif eff.role == "variance":
+        test = eff.variance_test(model, S)
+        e["variance_test"] = test
+        z, share = test.get("z"), test.get("explained_share")
+        sig = bool(z is not None and z > crit.z and share is not None
+                   and share > crit.min_rel_gain)
+        e["criterion"] = ("between-sonde variance on the fitting sondes (split halves), z SE "
+                          "and min_rel_gain of the residual's mean square")
     else:
         sig = bool(g > crit.z * se and g > crit.min_rel_gain)
         e["criterion"] = "held-out mean over sondes of log MSE"
@@ -61,9 +79,10 @@ def _candidate_entry(name, model, cur: CVResult, cand: CVResult | None, crit, no
 
 
 def _choose(entries, cands: dict, crit) -> str | None:
-    """The effect to add (one-SE rule among the significant mean effects, else the best
-    significant noise effect), or None."""
-    mean_sig = [e for e in entries if e.get("significant") and e["role"] != "noise"]
+    """The effect to add (one-SE rule among the significant mean effects, else the variance
+    effect of the largest z, else the best significant noise effect), or None."""
+    mean_sig = [e for e in entries if e.get("significant")
+                and e["role"] not in ("noise", "variance")]
     if mean_sig:
         best = max(mean_sig, key=lambda e: e["score_gain"])
         if not crit.one_se:
@@ -75,6 +94,9 @@ def _choose(entries, cands: dict, crit) -> str | None:
             if e is best or g <= se:
                 pool.append(e)
         return min(pool, key=lambda e: (e["n_params"], -e["score_gain"]))["name"]
+    var_sig = [e for e in entries if e.get("significant") and e["role"] == "variance"]
+    if var_sig:
+        return max(var_sig, key=lambda e: e["variance_test"]["z"])["name"]
     noise_sig = [e for e in entries if e.get("significant") and e["role"] == "noise"]
     if noise_sig:
         return max(noise_sig, key=lambda e: e["nll_gain"])["name"]
@@ -106,7 +128,7 @@ def _setup(S: FallSamples, H: FallSamples | None, settings: LoopSettings):
     t_first = float(np.median([i.t_first_s for i in S.sondes if i.index in set(S.sonde_ids)]))
     est = dataclasses.replace(settings.effects, z_top_m=float(
         np.ceil((z_top + 1.0) / settings.effects.layer_m) * settings.effects.layer_m),
-        transient_t0_s=t_first)
+        transient_t0_s=t_first, sonde_types=tuple(S.type_counts()))
     baseline = Model(settings=est, base_density=settings.base_density,
                      density=settings.base_density)
     crit = settings.criterion
@@ -128,7 +150,8 @@ def _candidates(settings, current, cur_cv, folds, counts):
             continue
         cv = cross_validate(folds, [f.with_effect(name) for f in cur_cv.fits])
         cands[name] = cv
-        entries.append(_candidate_entry(name, current, cur_cv, cv, crit, counts=counts))
+        entries.append(_candidate_entry(name, current, cur_cv, cv, crit, counts=counts,
+                                        S=folds.S))
     return entries, cands
 
 

@@ -52,6 +52,10 @@ class LoopSettings:
         if not 0 < self.effects.layer_m <= 500:
             errs.append(f"effects.layer_m = {self.effects.layer_m}: must be in (0, 500] m "
                         "(the w_profile grid is at most 500 m)")
+        if self.effects.loss not in ("l2", "huber"):
+            errs.append(f"fit.loss = {self.effects.loss!r}: choose 'l2' or 'huber'")
+        if not self.effects.huber_k > 0:
+            errs.append(f"fit.huber_k = {self.effects.huber_k}: must be > 0")
         if self.criterion.folds < 2:
             errs.append(f"criterion.folds = {self.criterion.folds}: need at least 2")
         if self.criterion.z < 0:

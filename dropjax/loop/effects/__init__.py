@@ -6,7 +6,14 @@ hooks of :class:`Effect` it needs, and list an instance in :data:`EFFECTS` (``mo
 """
 from .base import Effect, EffectSettings, layer_index, window_index
 from .density import AirDensity, Humidity
-from .drag import DragScale, DragVsReynolds, SondeDragScatter, VerticalAcceleration
+from .drag import (
+    DragScale,
+    DragScaleByType,
+    DragVsReynolds,
+    SondeDragScatter,
+    VerticalAcceleration,
+    split_half_variance,
+)
 from .model import EFFECT_NAMES, EFFECTS, Model, predict, predict_parts, sonde_factor
 from .motion import ReleaseTransient, VerticalAirMotion
 from .noise import GpsNoise, fit_noise, noise_innovations, noise_nll
@@ -17,6 +24,7 @@ __all__ = [
     "EFFECT_NAMES",
     "AirDensity",
     "DragScale",
+    "DragScaleByType",
     "DragVsReynolds",
     "Effect",
     "EffectSettings",
@@ -36,5 +44,6 @@ __all__ = [
     "predict",
     "predict_parts",
     "sonde_factor",
+    "split_half_variance",
     "window_index",
 ]

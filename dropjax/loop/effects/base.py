@@ -50,6 +50,10 @@ class EffectSettings:
     pendulum_ridge: float = 1e-2    # ridge on the windowed amplitudes (fraction of the data)
     scatter_ridge: float = 1e-3     # ridge pulling q_s to 1 (fraction of the sonde's data)
     g_eff_min: float = 0.05         # g + z'' clipped at this fraction of g
+    sonde_types: tuple = ()         # sonde types of the fitting data, most common first (set
+    #                                 by the loop; drag_scale_by_type's reference is the first)
+    loss: str = "l2"                # l2 | huber: the fit's loss (huber: Huber's M-estimate)
+    huber_k: float = 1.345          # Huber's threshold in robust SDs (1.4826 MAD) of the residual
 
     def n_layers(self) -> int:
         """Number of ``layer_m`` layers from the surface to ``z_top_m`` (at least 1)."""
@@ -74,8 +78,10 @@ class Effect(abc.ABC):
     """A candidate effect of the fall model (see the module docstring).
 
     Class attributes: ``name`` (the candidate's name in configs and reports), ``role``
-    ('density', 'fall_speed', 'residual' or 'noise': a noise effect changes the likelihood,
-    not the mean, and is scored by it), ``description``, ``local_kind`` (None, 'factor' for a
+    ('density', 'fall_speed', 'residual', 'variance' or 'noise': a noise effect changes the
+    likelihood, not the mean, and is scored by it; a variance effect is a per-sonde departure
+    from the shared model, scored by :meth:`variance_test` on the fitting sondes, never by
+    fitting itself to a held-out sonde), ``description``, ``local_kind`` (None, 'factor' for a
     per-sonde factor on the drag fall speed, 'additive' for a per-sonde additive term: local
     parameters, fitted per sonde; factors are solved before additive terms) and ``steady``
     (False for an effect that is not part of a new sonde's steady drag law); ``has_ablation``
@@ -138,7 +144,7 @@ class Effect(abc.ABC):
         """The effective gravity per sample, given the stage before (``g`` everywhere)."""
         return g_eff
 
-    def log_k(self, model: Model, log_k: np.ndarray) -> np.ndarray:
+    def log_k(self, model: Model, S: FallSamples, log_k: np.ndarray) -> np.ndarray:
         """``log(m / (CD A))`` per sample, given the stage before (the file's value)."""
         return log_k
 
@@ -209,6 +215,12 @@ class Effect(abc.ABC):
         """``{label: edit}`` for an effect that is in the baseline: each ``edit(m)`` removes it
         from a copy of a fitted model in a different way (``has_ablation`` effects)."""
         return {}
+
+    def variance_test(self, model: Model, S: FallSamples) -> dict | None:
+        """A 'variance' effect: the test of its between-sonde variance on ``S`` given
+        ``model`` (fitted to ``S`` without it): a dict with ``z`` (the estimate over its
+        standard error) and ``explained_share`` (of the current residual's mean square)."""
+        return None
 
     # ----------------------------------------------------------------- report
     def shared_params_report(self, model: Model) -> dict:

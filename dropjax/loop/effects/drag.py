@@ -1,5 +1,5 @@
-"""Effects on the drag fall speed: ``drag_scale``, ``drag_vs_reynolds``,
-``vertical_acceleration`` and ``sonde_drag_scatter``.
+"""Effects on the drag fall speed: ``drag_scale``, ``drag_scale_by_type``,
+``drag_vs_reynolds``, ``vertical_acceleration`` and ``sonde_drag_scatter``.
 
 The drag fall speed is the law of ``dropjax.fall`` in log space (the fitted log-scales add):
 K = m / (CD A) from the file, times exp(log_c) (``drag_scale``) and exp(log_k)
@@ -7,8 +7,10 @@ K = m / (CD A) from the file, times exp(log_c) (``drag_scale``) and exp(log_k)
 (Re / Re_ref)^beta, Re = rho V d / mu(T) (d = sqrt(4 A / pi), Sutherland's mu), solved in
 closed form V^(2 + beta) = (2 g_eff K / rho) (rho d / (mu Re_ref))^(-beta)
 (``dropjax.fall.fall_speed_from_log_k``; the ``DragLaw`` cd_scale = exp(-(log_c + log_k)),
-beta, re_ref); g_eff = g, or g + z'' with ``vertical_acceleration`` (Eq. 19); and a factor q_s
-per sonde on V (``sonde_drag_scatter``).
+beta, re_ref); a further log-scale per sonde type beyond the most common one
+(``drag_scale_by_type``: a drag law per type); g_eff = g, or g + z'' with
+``vertical_acceleration`` (Eq. 19); and a factor q_s per sonde on V around the shared law
+(``sonde_drag_scatter``: geometric mean 1 over the fitting sondes, so it nests no shared scale).
 """
 from __future__ import annotations
 
@@ -19,8 +21,9 @@ import numpy as np
 from ... import fall
 from .base import Effect
 
-__all__ = ["DragScale", "DragVsReynolds", "SondeDragScatter", "VerticalAcceleration",
-           "n_sonde_slots"]
+__all__ = ["DragScale", "DragScaleByType", "DragVsReynolds", "SondeDragScatter",
+           "VerticalAcceleration", "halves", "n_sonde_slots", "split_half_variance",
+           "type_index"]
 
 LOG_SCALE_BOUND = 1.5  # |log c|, |log k|, |beta| <= 1.5
 
@@ -54,7 +57,7 @@ class DragScale(Effect):
     def bounds(self, model):
         return _symmetric_bounds(1, LOG_SCALE_BOUND)
 
-    def log_k(self, model, log_k):
+    def log_k(self, model, S, log_k):
         return log_k + model.shared[self.name][0]
 
     def params_report(self, model) -> dict:
@@ -93,6 +96,52 @@ class DragVsReynolds(Effect):
         return out
 
 
+def type_index(S, types) -> np.ndarray:
+    """The index into ``types`` of each sample's sonde type (``SondeInfo.type_label``); 0 (the
+    reference type) for a type that is not in ``types``."""
+    per_sonde = np.array([types.index(i.type_label) if i.type_label in types else 0
+                          for i in S.sondes] or [0], dtype=int)
+    return per_sonde[S.sonde]
+
+
+@final
+class DragScaleByType(Effect):
+    """A drag law per sonde type: a log-scale on m / (CD A) for every sonde type of the fitting
+    data but the most common (the reference, whose scale is ``drag_scale``'s or
+    ``drag_vs_reynolds``' when one is in, 1 otherwise): the types' differences, so it nests
+    no shared scale (a log-scale for every type would, and would be a candidate only once the
+    shared scale is in). A held-out sonde of a type the fitting data lack gets the
+    reference's law."""
+
+    name = "drag_scale_by_type"
+    role = "fall_speed"
+    description = ("a log-scale on m/(CD A) per sonde type beyond the most common one (a drag "
+                   "law per type)")
+
+    def why_not(self, model) -> str:
+        if len(model.settings.sonde_types) < 2:
+            return "one sonde type in the fitting data"
+        return ""
+
+    def shared_names(self, model) -> list[str]:
+        return [f"log_c_{t}" for t in model.settings.sonde_types[1:]]
+
+    def bounds(self, model):
+        return _symmetric_bounds(len(self.shared_names(model)), LOG_SCALE_BOUND)
+
+    def log_k(self, model, S, log_k):
+        offsets = np.concatenate([[0.0], model.shared[self.name]])
+        return log_k + offsets[type_index(S, list(model.settings.sonde_types))]
+
+    def params_report(self, model) -> dict:
+        out = self.shared_params_report(model)
+        types = model.settings.sonde_types
+        out["reference_type"] = types[0] if types else None
+        out["factor_on_m_over_cd_a"] = {t: float(np.exp(v)) for t, v in
+                                        zip(types[1:], model.shared.get(self.name, []))}
+        return out
+
+
 @final
 class VerticalAcceleration(Effect):
     """The z'' term of Eq. 19: g_eff = g + smoothed measured d vz / dt (>= ``g_eff_min`` g).
@@ -121,17 +170,51 @@ def halves(S) -> np.ndarray:
     return out
 
 
+def split_half_variance(a0, a1) -> dict:
+    """The between-sonde variance of a per-sonde quantity estimated independently on two
+    halves of each sonde (``a0[s]``, ``a1[s]``). Noise within a half does not correlate
+    across halves; a true per-sonde value does. So tau^2 = the covariance over sondes of the
+    two halves' values estimates the between-sonde variance (jackknife, leave-one-sonde-out
+    standard error ``se``), and the test of "no per-sonde variance" is the test of zero
+    correlation r of the halves: ``z`` = atanh(r) sqrt(n - 3) (Fisher), one-sided, N(0, 1)
+    under that null whatever the noise within the sondes (their halves are independent).
+
+    **Returns:** ``{"tau2", "se", "z", "r_halves", "n_sondes"}`` (None with fewer than 4
+    sondes)."""
+    a0, a1 = np.asarray(a0, float), np.asarray(a1, float)
+    n = a0.size
+    if n < 4:
+        return {"tau2": None, "se": None, "z": None, "r_halves": None, "n_sondes": int(n)}
+
+    def cov(x, y):
+        return float(np.sum((x - x.mean()) * (y - y.mean())) / (x.size - 1))
+
+    tau2 = cov(a0, a1)
+    loo = np.array([cov(np.delete(a0, k), np.delete(a1, k)) for k in range(n)])
+    se = float(np.sqrt((n - 1) / n * np.sum((loo - loo.mean()) ** 2)))
+    den = float(np.std(a0, ddof=1) * np.std(a1, ddof=1))
+    r = float(np.clip(tau2 / den, -0.999999, 0.999999)) if den > 0 else 0.0
+    return {"tau2": tau2, "se": se, "z": float(np.arctanh(r) * np.sqrt(n - 3)),
+            "r_halves": r, "n_sondes": int(n)}
+
+
 @final
 class SondeDragScatter(Effect):
-    """A fall-speed factor q_s per sonde (manufacturing / chute scatter), ridge towards the
-    population value q_pop (the geometric mean of the fitted q_s: the factor of a new sonde).
-    On a held-out sonde q_s is fitted on one half of its fall (in time) and predicts the other
-    half (interleaved short blocks would leak the red residual's slow part into it)."""
+    """A fall-speed factor q_s per sonde (manufacturing / chute scatter) around the shared
+    law: ridge towards 1 and geometric mean 1 over the fitting sondes (the shared scale is
+    ``drag_scale``'s, so this effect nests none and a new sonde gets the shared law).
+
+    Selection (role 'variance'): the effect is never scored by fitting q_s to part of a
+    held-out sonde (which would give it an edge no shared effect has). :meth:`variance_test`
+    estimates log q_s on each half of every fitting sonde's fall (in time) and tests the
+    covariance of the two halves over sondes (:func:`split_half_variance`). For the report's
+    held-out numbers "with per-sonde terms", q_s of a held-out sonde is fitted on one half of
+    its fall and predicts the other half."""
 
     name = "sonde_drag_scatter"
-    role = "fall_speed"
-    description = ("a fall-speed factor q_s per sonde (manufacturing/chute scatter), "
-                   "fitted on part of each sonde")
+    role = "variance"
+    description = ("a fall-speed factor q_s per sonde (manufacturing/chute scatter) around "
+                   "the shared law, tested by the split-half between-sonde variance")
     local_kind = "factor"
 
     def param_counts(self, model, n_windows_per_sonde: float = 1.0):
@@ -140,7 +223,7 @@ class SondeDragScatter(Effect):
     def ensure_local(self, model, S) -> None:
         n = n_sonde_slots(S)
         if model.q is None or model.q.size < n:
-            q = np.full(n, model.q_pop)
+            q = np.ones(n)
             if model.q is not None:
                 q[:model.q.size] = model.q
             model.q = q
@@ -156,11 +239,12 @@ class SondeDragScatter(Effect):
         svy = np.bincount(S.sonde, w * V * y, minlength=n_q)
         lam = model.settings.scatter_ridge * svv
         ok = n_s >= 5
-        model.q[ok] = (svy[ok] + lam[ok] * model.q_pop) / (svv[ok] + lam[ok])
+        model.q[ok] = (svy[ok] + lam[ok]) / (svv[ok] + lam[ok])
 
     def finish_local_fit(self, model, S, fit_mask, sondes) -> None:
         if fit_mask.all() and sondes.size:
-            model.q_pop = float(np.exp(np.mean(np.log(np.maximum(model.q[sondes], 1e-6)))))
+            # geometric mean 1 over the fitting sondes: the shared scale stays shared
+            model.q[sondes] /= float(np.exp(np.mean(np.log(np.maximum(model.q[sondes], 1e-6)))))
 
     def heldout_factor(self, model, S, V, add):
         half = halves(S)
@@ -175,23 +259,51 @@ class SondeDragScatter(Effect):
                     continue
                 vv, yy = V[fit], meas[fit] - add[fit]
                 lam = lam_frac * fit.size * float(np.mean(vv * vv))
-                q[pred] = (np.sum(vv * yy) + lam * model.q_pop) / (np.sum(vv * vv) + lam)
+                q[pred] = (np.sum(vv * yy) + lam) / (np.sum(vv * vv) + lam)
         return q
 
+    def variance_test(self, model, S) -> dict:
+        from .model import predict_parts, sonde_factor
+
+        V, add, local = predict_parts(model, S)
+        fac = sonde_factor(model, S)
+        Vf = V if fac is None else fac * V
+        y = S.meas - add - local
+        resid = y - Vf
+        half = halves(S)
+        a = []
+        for idx in S.sonde_slices().values():
+            parts = [idx[half[idx] == h] for h in (0, 1)]
+            if min(p.size for p in parts) < 5:
+                continue
+            a.append([np.log(max(np.sum(Vf[p] * y[p]) / np.sum(Vf[p] ** 2), 1e-6))
+                      for p in parts])
+        a = np.asarray(a).reshape(-1, 2)
+        out = split_half_variance(a[:, 0], a[:, 1])
+        ms = float(np.mean(resid ** 2)) if resid.size else float("nan")
+        tau2 = out["tau2"]
+        out["q_sd"] = float(np.sqrt(max(tau2, 0.0))) if tau2 is not None else None
+        out["explained_share"] = (float(max(tau2, 0.0) * np.mean(Vf ** 2) / ms)
+                                  if tau2 is not None and ms > 0 else None)
+        out["test"] = ("split-half: log q_s fitted on each half of every fitting sonde's fall; "
+                       "tau^2 = their covariance over sondes (jackknife SE); z = Fisher's "
+                       "atanh(r) sqrt(n - 3) of their correlation r")
+        return out
+
     def to_new_sonde(self, model, S) -> None:
-        model.q = np.full(n_sonde_slots(S), model.q_pop)
+        model.q = np.ones(n_sonde_slots(S))
 
     def population_factor(self, model) -> float:
-        return model.q_pop
+        return 1.0
 
     def params_report(self, model) -> dict:
         out = self.shared_params_report(model)
         if model.q is None:
             return out
         q = model.q[np.isfinite(model.q)]
-        out.update(q_population=float(model.q_pop), k_population=float(model.q_pop ** 2),
-                   q_sd=float(np.std(np.log(q))) if q.size else None,
+        out.update(q_population=1.0, q_sd=float(np.std(np.log(q))) if q.size else None,
                    q_min=float(np.min(q)), q_max=float(np.max(q)),
-                   note="fall speed = q_s V; a sonde without its own fit gets q_population; "
-                        "k = q^2 is the factor on m/(CD A) (where V ~ sqrt(m/(CD A)))")
+                   note="fall speed = q_s V around the shared law (geometric mean of q_s 1 "
+                        "over the fitting sondes); a sonde without its own fit gets 1; q^2 "
+                        "is the factor on m/(CD A)")
         return out

@@ -19,7 +19,13 @@ from ... import fall
 from ..features import FallSamples
 from .base import Effect, EffectSettings
 from .density import AirDensity, Humidity
-from .drag import DragScale, DragVsReynolds, SondeDragScatter, VerticalAcceleration
+from .drag import (
+    DragScale,
+    DragScaleByType,
+    DragVsReynolds,
+    SondeDragScatter,
+    VerticalAcceleration,
+)
 from .motion import ReleaseTransient, VerticalAirMotion
 from .noise import GpsNoise
 from .pendulum import Pendulum
@@ -27,7 +33,8 @@ from .pendulum import Pendulum
 __all__ = ["EFFECTS", "EFFECT_NAMES", "Model", "predict", "predict_parts", "sonde_factor"]
 
 EFFECTS: dict[str, Effect] = {e.name: e for e in (
-    AirDensity(), Humidity(), DragScale(), DragVsReynolds(), VerticalAirMotion(),
+    AirDensity(), Humidity(), DragScale(), DragVsReynolds(), DragScaleByType(),
+    VerticalAirMotion(),
     VerticalAcceleration(), Pendulum(), ReleaseTransient(), GpsNoise(), SondeDragScatter())}
 EFFECT_NAMES = tuple(EFFECTS)
 
@@ -37,8 +44,7 @@ class Model:
     """Baseline plus effects (names, in the order added). ``shared`` maps effect -> parameter
     array; ``q`` (per sonde index) and ``pend_a``/``pend_b`` (per sonde index and window) are
     the local parameters of ``sonde_drag_scatter`` and ``pendulum``; ``pendulum_f`` the
-    pendulum frequency (Hz); ``q_pop`` the population (geometric) mean of q_s, the factor of a
-    new sonde; ``noise`` the residual noise model."""
+    pendulum frequency (Hz); ``noise`` the residual noise model."""
 
     settings: EffectSettings
     base_density: str = "dry"
@@ -49,7 +55,6 @@ class Model:
     pend_a: np.ndarray | None = None
     pend_b: np.ndarray | None = None
     pendulum_f: float | None = None
-    q_pop: float = 1.0
     noise: dict = field(default_factory=lambda: {"kind": "ar1"})
 
     def copy(self) -> Model:
@@ -140,7 +145,7 @@ def predict_parts(model: Model, S: FallSamples):
     law: dict = {}
     for e in effs:
         geff = e.gravity(model, S, geff)
-        log_k = e.log_k(model, log_k)
+        log_k = e.log_k(model, S, log_k)
         law.update(e.drag_law(model, S))
     V = fall.fall_speed_from_log_k(log_k, rho, geff, **law)
     add, local = np.zeros(S.n), np.zeros(S.n)

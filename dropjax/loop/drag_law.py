@@ -1,0 +1,100 @@
+"""The loop's final model as a loadable drag law (``drag_law.yaml``).
+
+What the loop learns about the drag goes back into the model through one file, read by the
+simulator, the replay and the retrieval (``drag_law=fitted drag_law.file=PATH``): the law of
+``dropjax.fall`` per sonde type, CD_eff = CD x cd_scale x (Re / re_ref)^beta, with
+
+    cd_scale = exp(-(log_c + log_k + log_c_type))
+
+from the loop's ``drag_scale`` (log_c), ``drag_vs_reynolds`` (its own scale log_k and beta)
+and ``drag_scale_by_type`` (log_c_type, zero for the reference type). Their covariance is the
+sonde-clustered sandwich of the loop's fit (``fit.shared_covariance``) with the clusters'
+scores taken from the shared-only residual, so a law's uncertainty includes the sondes'
+scatter about it; it is carried to (cd_scale, beta) by the delta method. The rest of the
+final model (effects, density source, w profile with its standard error, per-sonde scatter,
+noise model) is written under ``model`` for people and checks; the fall law does not use it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import fall
+from ..output import json_ready
+from .effects import DragScale, DragScaleByType, DragVsReynolds, Model, SondeDragScatter
+from .features import FallSamples
+from .fit import shared_covariance
+from .select import predict_shared_only
+
+__all__ = ["loop_drag_law"]
+
+
+def _type_law(t: str, ref: str, values: dict, names: list, cov: np.ndarray) -> dict:
+    """The law of sonde type ``t`` and its 2 x 2 covariance of (cd_scale, beta)."""
+    logs = [f"{DragScale.name}.log_c", f"{DragVsReynolds.name}.log_k"]
+    if t != ref:
+        logs.append(f"{DragScaleByType.name}.log_c_{t}")
+    total = sum(values.get(k, 0.0) for k in logs)
+    cd_scale = float(np.exp(-total))
+    beta_key = f"{DragVsReynolds.name}.beta"
+    beta = float(values.get(beta_key, 0.0))
+    D = np.zeros((2, len(names)))
+    for j, nm in enumerate(names):
+        if nm in logs:
+            D[0, j] = -cd_scale
+        if nm == beta_key:
+            D[1, j] = 1.0
+    c2 = D @ cov @ D.T if len(names) else np.zeros((2, 2))
+    return {"cd_scale": cd_scale, "beta": beta, "cov": c2.tolist(),
+            "se_cd_scale": float(np.sqrt(max(c2[0, 0], 0.0))),
+            "se_beta": float(np.sqrt(max(c2[1, 1], 0.0)))}
+
+
+def loop_drag_law(model: Model, S: FallSamples, core: dict, source: str = "") -> fall.DragLawFile:
+    """The drag law of a fitted loop model, per sonde type of the fitting sondes.
+
+    **Arguments:**
+
+    - `model`: the loop's final model, fitted to `S`.
+    - `S`: the fitting samples.
+    - `core`: the selection's summary (``select.run_loop_on_samples``: its w profile, held-out
+      numbers and effects are copied into the file's ``model`` section).
+    - `source`: free text (what was fitted).
+
+    **Returns:** a :class:`dropjax.fall.DragLawFile` (``.write(path)`` writes the YAML).
+    """
+    names, cov = shared_covariance(model, S, S.meas - predict_shared_only(model, S))
+    values = {f"{n}.{nm}": float(v) for n, nms in model.shared_layout()
+              for nm, v in zip(nms, model.shared[n])}
+    counts = S.type_counts()
+    types = list(model.settings.sonde_types) or list(counts)
+    ref = types[0]
+    laws = {}
+    for t in types:
+        law = _type_law(t, ref, values, names, cov)
+        law["n_sondes"] = int(counts.get(t, 0))
+        if t != ref and not model.has(DragScaleByType.name):
+            law["note"] = f"the law of {ref}: drag_scale_by_type was not significant"
+        laws[t] = law
+    wp = core.get("w_profile", {})
+    extra = {"effects": list(model.effects), "g": float(model.settings.g),
+             "reference_type": ref,
+             "effective_gravity": ("g + z'' (vertical_acceleration)" if
+                                   model.has("vertical_acceleration") else "g"),
+             "w_profile": {k: wp.get(k) for k in ("z_m", "w_ms", "se_ms", "layer_m", "sign",
+                                                   "from")},
+             "noise": {k: (float(v) if isinstance(v, (int, float, np.floating)) else v)
+                       for k, v in model.noise.items()},
+             "heldout": core.get("heldout"),
+             "rms_before_ms": core.get("rms_before_ms"),
+             "rms_after_ms": core.get("rms_after_ms"),
+             "rms_after_shared_only_ms": core.get("rms_after_shared_only_ms"),
+             "shared_parameters": values,
+             "shared_covariance": {"names": names, "cov": np.asarray(cov).tolist()}}
+    if model.has(SondeDragScatter.name):
+        q = model.q[np.unique(S.sonde)]
+        extra["sonde_drag_scatter"] = {
+            "q_sd": float(np.std(np.log(q))),
+            "note": "fall speed = q_s x the law's; q_s is per sonde (geometric mean 1), not "
+                    "part of a new sonde's law"}
+    return fall.DragLawFile(laws=json_ready(laws), re_ref=float(model.settings.re_ref),
+                            density=str(model.density), source=source, model=json_ready(extra))
