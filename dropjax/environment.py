@@ -105,7 +105,8 @@ def build_air(ck: Checker, cfg: dict, kind: str, dtype):
 def build_drag_law(ck: Checker, cfg: dict, dtype):
     """`drag_law.kind`: 'paper' / 'aspen' (constant CD: drag_law.cd_scale, drag_law.beta = 0
     by default), or 'fitted' (drag_law.file, a `drag_law.yaml`; drag_law.sonde_type picks the
-    law of one type). None when the group is absent (the paper's law)."""
+    law of one type, by default the simulated sonde's preset when the file has a law for it).
+    None when the group is absent (the paper's law)."""
     kind = lookup(cfg, "drag_law.kind")
     if kind is None:
         return None
@@ -122,7 +123,11 @@ def build_drag_law(ck: Checker, cfg: dict, dtype):
                              "that dropjax-loop or dropjax-calibrate target=drag_law wrote")
             return None
         try:
-            return fall.DragLawFile.read(path).law(lookup(cfg, "drag_law.sonde_type"), dtype=dtype)
+            laws = fall.DragLawFile.read(path)
+            sonde_type = lookup(cfg, "drag_law.sonde_type")
+            if sonde_type is None and lookup(cfg, "sonde.preset") in laws.laws:
+                sonde_type = lookup(cfg, "sonde.preset")
+            return laws.law(sonde_type, dtype=dtype)
         except fall.DragLawError as err:
             ck.errors.append(str(err))
     return None

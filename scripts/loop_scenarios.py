@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from dropjax.loop import CriterionSettings, LoopSettings, run_loop
-from dropjax.loop.scenarios import SCENARIOS, write_scenario
+from dropjax.loop.scenarios import SCENARIOS, recovered, write_scenario
 from dropjax.output import atomic_write, write_json_atomic
 
 
@@ -34,7 +34,7 @@ def run(seeds) -> list[dict]:
                 "rms_after_shared_only_ms": r["rms_after_shared_only_ms"],
                 "laws": {t: {k: e[k] for k in ("cd_scale", "se_cd_scale", "beta", "se_beta")}
                          for t, e in res.drag_law.laws.items()},
-                "seconds": time.perf_counter() - t0})
+                "recovered": recovered(name, res), "seconds": time.perf_counter() - t0})
             print(f"{name:22s} seed {seed}: {added} ({'right' if rows[-1]['right'] else 'WRONG'})"
                   f" held-out RMS {r['rms_before_ms']:.3f} -> {r['rms_after_ms']:.3f} m/s",
                   flush=True)
@@ -42,11 +42,11 @@ def run(seeds) -> list[dict]:
 
 
 def table(rows, seeds) -> str:
-    lines = [f"Synthetic batches (`dropjax.loop.scenarios`; 8 fitting + 4 held-out sondes per "
+    lines = [(f"Synthetic batches (`dropjax.loop.scenarios`; 8 fitting + 4 held-out sondes per "
              f"type unless said, 6 + 3 per type when mixed, 12 + 4 for the pair), seeds "
-             f"{', '.join(map(str, seeds))}; `python scripts/loop_scenarios.py`.", "",
-             "| batch (hidden) | the loop added (all seeds) | right | held-out RMS before -> "
-             "after (shared only), m/s, median | drag law found (seed 1) |",
+             f"{', '.join(map(str, seeds))}; `python scripts/loop_scenarios.py`."), "",
+             ("| batch (hidden) | the loop added (all seeds) | right | held-out RMS before -> "
+             "after (shared only), m/s, median | drag law found (seed 1) |"),
              "|---|---|---|---|---|"]
     for name in SCENARIOS:
         rs = [r for r in rows if r["scenario"] == name]
@@ -55,6 +55,12 @@ def table(rows, seeds) -> str:
         law = "; ".join(f"{t}: cd_scale {e['cd_scale']:.3f} +- {e['se_cd_scale']:.3f}"
                         + (f", beta {e['beta']:.2f} +- {e['se_beta']:.2f}" if e["beta"] else "")
                         for t, e in rs[0]["laws"].items())
+        rec = rs[0]["recovered"]
+        if "w_max_abs_err_ms" in rec:
+            law += "; w profile within " + ", ".join(
+                f"{r['recovered']['w_max_abs_err_ms']:.2f}" for r in rs) + " m/s (seeds)"
+        if "q_sd" in rec:
+            law += f"; q_s SD {rec['q_sd']:.3f} (true {rec['q_sd_true']})"
         lines.append(f"| {rs[0]['description']} | {' / '.join(found)} | "
                      f"{sum(r['right'] for r in rs)}/{len(rs)} | {med['rms_before_ms']:.3f} -> "
                      f"{med['rms_after_ms']:.3f} ({med['rms_after_shared_only_ms']:.3f}) | "

@@ -2,6 +2,8 @@
 (``dropjax.loop.scenarios``): each effect alone when it is the only one, the right pair when two
 are present, sonde types kept and told apart, and the final model written as a drag law that
 the fall module, the replay and the retrieval load."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -9,7 +11,7 @@ import xarray as xr
 from dropjax import fall
 from dropjax.loop import CriterionSettings, EffectSettings, LoopSettings, run_loop
 from dropjax.loop.effects import split_half_variance
-from dropjax.loop.scenarios import SCENARIOS, write_scenario
+from dropjax.loop.scenarios import SCENARIOS, recovered, write_scenario
 
 SETTINGS = LoopSettings(criterion=CriterionSettings(folds=3))
 
@@ -39,6 +41,11 @@ def test_scenario_effects_are_named(scenario_runs, name):
     assert not set(sc.forbidden) & set(added)
     if added:  # the held-out residual with the final model is lower
         assert res.report["rms_after_ms"] < 0.8 * res.report["rms_before_ms"]
+
+
+def test_w_layers_profile_is_within_0p3(scenario_runs):
+    rec = recovered("vertical_air_motion", scenario_runs("vertical_air_motion"))
+    assert rec["w_max_abs_err_ms"] < 0.3
 
 
 def test_a_shared_offset_is_one_scale_with_no_scatter(scenario_runs):
@@ -146,3 +153,27 @@ def test_huber_loss_resists_gps_spikes(scenario_runs):
                         edit=_add_gps_spikes).drag_law.entry("RD41")["cd_scale"]
     assert abs(l2 - clean) > 0.015        # least squares is pulled by the spikes
     assert abs(hub - clean) < 0.005       # Huber's estimate stays with the clean fit
+
+
+def test_the_loops_law_flies_in_the_replay_and_the_simulator(scenario_runs, tmp_path):
+    """drag_law.yaml of a mixed batch: the replay flies each held-out sonde with its own type's
+    law (better than ASPEN's), and a simulation of a mini sonde picks the mini law."""
+    from dropjax import io
+    from dropjax.replay import build_batch, compare, fly
+    from dropjax.simconfig import build_simulation
+
+    res = scenario_runs("mixed_type_scale")
+    path = res.drag_law.write(tmp_path / "drag_law.yaml")
+    law = fall.DragLawFile.read(path)
+    hold = {Path(i.source_file).parent for i in res.holdout_samples.sondes}
+    ds = io.read_batch(hold.pop(), mixed="keep").sondes
+    assert {d.attrs["sonde_type"] for d in ds} == {"RD41", "mini"}
+    b = build_batch(ds)
+    fitted = compare(b, fly(b, law))["summary"]
+    aspen = compare(b, fly(b))["summary"]
+    assert fitted["vz_rms_ms"] < 0.6 * aspen["vz_rms_ms"]
+    assert abs(fitted["vz_mean_residual_ms"]) < 0.1
+    sim = build_simulation({"model": {"name": "point"}, "sonde": {"preset": "mini"},
+                            "drag_law": {"kind": "fitted", "file": str(path),
+                                         "sonde_type": None}})
+    assert float(sim.params.drag.cd_scale) == pytest.approx(law.entry("mini")["cd_scale"])

@@ -11,10 +11,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..constants import SONDES
-from ..io.synthetic import write_synthetic_set
+import numpy as np
 
-__all__ = ["SCENARIOS", "Scenario", "write_scenario"]
+from ..constants import SONDES
+from ..io.synthetic import true_w, write_synthetic_set
+
+__all__ = ["SCENARIOS", "Scenario", "recovered", "write_scenario"]
 
 RD41 = {"mass_kg": SONDES["RD41"]["mass"], "chute_area_m2": SONDES["RD41"]["area"]}
 MINI = {"mass_kg": SONDES["mini"]["mass"], "chute_area_m2": SONDES["mini"]["area"]}
@@ -82,3 +84,24 @@ def write_scenario(name: str, root, seed: int = 1) -> tuple[Path, Path]:
         write_synthetic_set(root / "hold", n_hold, effect, params, seed=seed + 1000 + 17 * k,
                             first_index=60 + 20 * k, **sonde)
     return root / "fit", root / "hold"
+
+
+def recovered(name: str, result) -> dict:
+    """What the loop recovered of scenario ``name``'s hidden parameters (``result``: a
+    ``run.LoopResult``), against the truth: the w profile's largest error over the layers
+    that three or more fitting sondes cross, the per-sonde scatter's SD, the drag laws."""
+    sc = SCENARIOS[name]
+    out = {}
+    fm = result.report["final_model"]["effects"]
+    if any(g[0] == "vertical_air_motion" for g in sc.groups):
+        wp = result.report["w_profile"]
+        z, w, n = (np.asarray(wp[k], float) for k in ("z_m", "w_ms", "n_sondes"))
+        ok = n >= 3
+        out["w_max_abs_err_ms"] = float(np.max(np.abs(w[ok] - true_w(z[ok], "vertical_air_motion"))))
+    if "sonde_drag_scatter" in fm:
+        sd = next((g[1] or {}).get("sd", 0.04) for g in sc.groups)
+        out["q_sd"] = fm["sonde_drag_scatter"]["q_sd"]
+        out["q_sd_true"] = sd
+    laws = result.drag_law.laws
+    out["laws"] = {t: {"cd_scale": e["cd_scale"], "beta": e["beta"]} for t, e in laws.items()}
+    return out
