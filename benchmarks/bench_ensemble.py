@@ -18,10 +18,22 @@ What is timed (all in one process, on the same drops, the same field):
   four-gather formulation (kept here as `LegacyGriddedWind`), and the ensemble with a nearly
   free analytic wind, to show where the time goes.
 
+- today's code: `dropjax/models.py` and `integrate.py` at `legacy.BASELINE_COMMIT` (before
+  issue 16, loaded from git) against the current ones, both sharded over all devices, runs
+  interleaved, min kept; their results compared (max |difference| per field).
+- the landing: the share of RK4 steps spent on sondes already on the ground, with the masked
+  scan (every step; `early_exit=False`, the code before issue 16) and with the early exit (the
+  while loop stops when every sonde of a device's block has landed).
+- the replay of 30 measured sondes (`bench_replay.py`, run in this process).
+
 Keys the issue asks for: `alternative_1000_s` (alternative model, float64, warm, sharded over
 all devices), `compile_s`, `ratio_vs_numpy`, `ratio_vs_solve_ivp` (baseline time / that
-dropjax time), `sharded_speedup` (one device / all devices). On a shared machine timings
-are noisy: ratios are taken within the run, and `machine.loadavg_*` records the load.
+dropjax time), `sharded_speedup` (one device / all devices); issue 16 adds
+`wasted_step_frac` (after; `wasted_step_frac_before` with the masked scan),
+`speedup_vs_today` (`alternative`, `point`), `max_abs_diff_vs_today`, `replay_30_s` and
+`replay_ratio_vs_numpy` (from `bench_replay.py`; its whole result is under `replay`). On a
+shared machine timings are noisy: ratios are taken within the run, and `machine.loadavg_*`
+records the load.
 """
 
 from __future__ import annotations
@@ -54,6 +66,7 @@ def parse(argv=None):
     ap.add_argument("--ivp-drops", type=int, default=20, help="drops timed with solve_ivp")
     ap.add_argument("--ivp-match-drops", type=int, default=5,
                     help="drops used to match solve_ivp's accuracy to dropjax's")
+    ap.add_argument("--no-replay", action="store_true", help="skip bench_replay.py")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
     ap.add_argument("--table", action="store_true",
                     help="only rewrite benchmarks/README.md's tables from results/*.json")
@@ -233,6 +246,28 @@ def main(argv=None):
               f"{mins['free_analytic_wind']:.3f} s", flush=True)
     res["lookup"] = prof
 
+    # --- against today's code (before issue 16), sharded, interleaved; and the wasted steps
+    today = compare_with_today(args, setup, mesh, block, rts, dt, n_inner, n_save)
+    res["vs_today"] = today
+    waste = {name: wasted_steps(np.asarray(trajs[f"{name}_float64"].t_land), dt, n_inner, n_save,
+                                len(mesh.devices))
+             for name in ("alternative", "point")}
+    res["wasted_steps"] = waste
+    for name, w in waste.items():
+        print(f"wasted steps {name:11s}: masked scan {w['before']:.1%}, early exit "
+              f"{w['after']:.1%} ({w['executed_saves_per_block']} of {n_save} saved intervals "
+              "integrated per device block)", flush=True)
+
+    replay = None
+    if not args.no_replay:
+        import bench_replay
+
+        in_results = args.json.resolve().parent == (HERE / "results").resolve()
+        rargs = ["--json", str(args.json.parent / ("replay.json" if in_results
+                                                   else "replay_from_ensemble.json"))]
+        replay = bench_replay.main(rargs + (["--quick"] if args.quick else []))
+    res["replay"] = replay
+
     alt = runs["alternative_float64"]
     res.update(
         alternative_1000_s=alt["sharded_s"]["min"],
@@ -247,14 +282,108 @@ def main(argv=None):
         sharded_equal=all(r["sharded_equal"] for r in runs.values()),
         layout_speedup_point=prof["point"]["layout_speedup"],
         layout_speedup_alternative=prof["alternative"]["layout_speedup"],
+        wasted_step_frac=waste["alternative"]["after"],
+        wasted_step_frac_before=waste["alternative"]["before"],
+        wasted_step_frac_point=waste["point"]["after"],
+        speedup_vs_today_alternative=None if today is None else today["alternative"]["speedup"],
+        speedup_vs_today_point=None if today is None else today["point"]["speedup"],
+        max_abs_diff_vs_today=None if today is None else max(
+            v for r in today.values() for v in r["max_abs_diff"].values()),
+        replay_30_s=None if replay is None else replay["replay_30_s"],
+        replay_ratio_vs_numpy=None if replay is None else replay["replay_ratio_vs_numpy"],
+        replay_masked_scan_30_s=None if replay is None else replay.get("replay_masked_scan_30_s"),
     )
     res["machine"]["loadavg_end"] = bl.machine_info().get("loadavg_1_5_15")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(res, indent=1))
     print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}, indent=1))
-    if args.json.parent == HERE / "results":
+    if args.json.resolve().parent == (HERE / "results").resolve():
         write_tables()
     return res
+
+
+def wasted_steps(t_land, dt, n_inner, n_save, n_blocks):
+    """Share of RK4 steps spent on landed sondes: `before` with the masked scan (every drop
+    takes all n_save x n_inner steps), `after` with the early exit (a device's block of drops
+    runs whole saved intervals until its last sonde has landed). A sonde that lands in step j
+    (t_land in [j dt, (j + 1) dt]) needed j + 1 steps; one that never lands needed all."""
+    import numpy as np
+
+    n_steps = n_save * n_inner
+    need = np.where(np.isfinite(t_land), np.ceil(t_land / dt - 1e-9), n_steps)
+    need = np.clip(need, 1, n_steps)
+    blocks = np.array_split(need, n_blocks)        # simulate_sharded's contiguous blocks
+    saves = [int(min(n_save, np.ceil(b.max() / n_inner))) for b in blocks]
+    executed = sum(s * n_inner * b.size for s, b in zip(saves, blocks))
+    return dict(before=float(1 - need.sum() / (need.size * n_steps)),
+                after=float(1 - need.sum() / executed), executed_saves_per_block=saves)
+
+
+def compare_with_today(args, setup, mesh, block, rts, dt, n_inner, n_save):
+    """Today's models/integrator (legacy.BASELINE_COMMIT) against the current ones, float64,
+    sharded over `mesh`, interleaved; speed-up (min today / min now) and the largest absolute
+    difference of every Trajectory field."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import PartitionSpec as P
+
+    import legacy
+    from dropjax import integrate, models, sharding
+
+    old = legacy.load()
+    if old is None:
+        return None
+    old_models, old_integrate = old
+    out = {}
+    for name in ("alternative", "point"):
+        fns = {}
+        for label, mods, integ in (("today", old_models, old_integrate),
+                                   ("now", models, integrate)):
+            m, p, g, t, rel, dtt = setup(name, jnp.float64)
+            m = mods.get_model(name)
+            if mods is old_models:   # today's SondeParams class (same fields)
+                p = old_models.SondeParams(**{k: getattr(p, k) for k in
+                                              p.__dataclass_fields__})
+
+            def local(p, g, t, rel, dtt, integ=integ, m=m):
+                return integ.simulate_ensemble(m, p, g, t, rel, dtt, n_inner, n_save)
+
+            fn = jax.jit(sharding._shard_map(local, mesh=mesh,
+                                             in_specs=(P(), P(), P("drops"), P(), P()),
+                                             out_specs=P("drops")))
+            ps, gs, rels, dts = sharding.replicate((p, g, rel, dtt), mesh)
+            a = (ps, gs, sharding._global(t, jax.sharding.NamedSharding(mesh, P("drops"))),
+                 rels, dts)
+            fns[label] = (fn, a, block(fn(*a)))
+        times = {k: [] for k in fns}
+        for _ in range(args.repeats):
+            for k, (fn, a, _) in fns.items():
+                t0 = time.perf_counter()
+                block(fn(*a))
+                times[k].append(time.perf_counter() - t0)
+        diff = {}
+        for k in ("t", "y", "accel", "wind", "cd", "alpha", "t_land"):
+            x = np.asarray(getattr(fns["today"][2], k), float)
+            y = np.asarray(getattr(fns["now"][2], k), float)
+            fin = np.isfinite(x) | np.isfinite(y)
+            diff[k] = float(np.max(np.abs(np.where(fin, x - y, 0.0)))) if fin.any() else 0.0
+        same_landed = bool(np.array_equal(np.asarray(fns["today"][2].landed),
+                                          np.asarray(fns["now"][2].landed)))
+        bit_equal = {k: bool(np.array_equal(np.asarray(getattr(fns["today"][2], k)),
+                                            np.asarray(getattr(fns["now"][2], k))))
+                     for k in ("y", "accel", "wind", "cd", "alpha", "landed", "t_land")}
+        tmin = {k: min(v) for k, v in times.items()}
+        summ = lambda v: dict(min=min(v), median=float(np.median(v)),  # noqa: E731
+                              all=[round(x, 4) for x in v])
+        out[name] = dict(today_s=summ(times["today"]), now_s=summ(times["now"]),
+                         speedup=tmin["today"] / tmin["now"], max_abs_diff=diff,
+                         landed_equal=same_landed, bit_equal=bit_equal,
+                         commit=legacy.BASELINE_COMMIT)
+        print(f"vs today ({legacy.BASELINE_COMMIT}) {name:11s}: today {tmin['today']:.3f} s, "
+              f"now {tmin['now']:.3f} s (x{out[name]['speedup']:.2f}); max |diff| "
+              f"{max(diff.values()):.1e}; bit-equal {bit_equal}", flush=True)
+    return out
 
 
 # --- README tables from the JSON results ----------------------------------------------------
@@ -310,9 +439,23 @@ def render_tables() -> str:
             out.append(f"| {mod} | {t['legacy_time_major']:.3f} | {t['height_major']:.3f} | "
                        f"{r['layout_speedup']:.2f} | {t['free_analytic_wind']:.3f} |")
         out.append("")
+        if e.get("vs_today"):
+            out.append("| against today's code (issue 16; float64, sharded, interleaved) | "
+                       "today (s) | now (s) | speed-up | max abs diff | wasted steps before "
+                       "| wasted steps after |")
+            out.append("|---|---|---|---|---|---|---|")
+            for mod, r in e["vs_today"].items():
+                w = e.get("wasted_steps", {}).get(mod, {})
+                out.append(f"| {mod} (vs {r['commit']}) | {r['today_s']['min']:.3f} | "
+                           f"{r['now_s']['min']:.3f} | {r['speedup']:.2f} | "
+                           f"{max(r['max_abs_diff'].values()):.1e} | "
+                           f"{w.get('before', float('nan')):.1%} | "
+                           f"{w.get('after', float('nan')):.1%} |")
+            out.append("")
         keys = ("alternative_1000_s", "compile_s", "ratio_vs_numpy", "ratio_vs_solve_ivp",
-                "sharded_speedup")
-        out.append("Headline keys: " + ", ".join(f"`{k}` = {e[k]:.3g}" for k in keys if k in e)
+                "sharded_speedup", "wasted_step_frac", "replay_30_s", "replay_ratio_vs_numpy")
+        out.append("Headline keys: " + ", ".join(f"`{k}` = {e[k]:.3g}" for k in keys
+                                                 if e.get(k) is not None)
                    + "\n")
     s, name = _load("scaling.json")
     if s:
@@ -347,13 +490,18 @@ def render_tables() -> str:
     pl, name = _load("pipeline.json")
     if pl:
         out.append(f"**Pipeline** (`{name}`; `dropjax-simulate {' '.join(pl['overrides'])}`)\n")
-        stages = sorted({k for lab in ("cold", "warm") for k in pl[lab]["stages_s"]})
+        labs = [lab for lab in ("cold", "warm") if lab in pl]
+        stages = sorted({k for lab in labs for k in pl[lab]["stages_s"]})
         out.append("| run | wall (s) | " + " | ".join(stages) + " |")
         out.append("|---|---|" + "---|" * len(stages))
-        for lab in ("cold", "warm"):
+        for lab in labs:
             st = pl[lab]["stages_s"]
             out.append(f"| {lab} | {pl[lab]['wall_s']:.1f} | " +
                        " | ".join(f"{st[k]:.2f}" if k in st else "" for k in stages) + " |")
+            if "share" in pl[lab]:
+                sh = pl[lab]["share"]
+                out.append(f"| {lab}, share of the stages | | " + " | ".join(
+                    f"{sh[k]['of_stages']:.0%}" if k in sh else "" for k in stages) + " |")
         out.append("")
     gr, name = _load("grad.json", "bench_grad.json")
     if gr:

@@ -13,6 +13,11 @@ Each run's own stage timings (`summary.json` `timing_s`: field_s, compile_s, int
 compile_other_model_s, integrate_other_model_s, retrieve_s, composite_s, write_s, figures_s)
 are copied, with the wall time of the whole process (Python and JAX start-up included).
 Extra Hydra overrides can be appended after `--`, e.g. `-- field.method=fast figures=false`.
+
+`--cache-dir DIR` uses an existing field cache (e.g. `~/.cache/dropjax`) instead of a fresh
+temporary one, and `--warm-only` skips the cold run (the field must then be in that cache):
+the warm time at full size without regenerating the field. The JSON adds `share` for each run:
+every stage's fraction of the stages' sum and of the process's wall time.
 """
 
 from __future__ import annotations
@@ -55,6 +60,10 @@ def main(argv=None):
     ap.add_argument("--json", type=Path, default=HERE / "results" / "pipeline.json")
     ap.add_argument("--experiment", default="paper")
     ap.add_argument("--timeout", type=float, default=3600)
+    ap.add_argument("--cache-dir", type=Path, default=None,
+                    help="an existing field cache to use (default: a fresh temporary one)")
+    ap.add_argument("--warm-only", action="store_true",
+                    help="skip the cold run (the field must be in --cache-dir already)")
     ap.add_argument("--quick", action="store_true",
                     help="a 4,096-sample field and 100 drops, no figures")
     a = ap.parse_args(argv)
@@ -65,14 +74,25 @@ def main(argv=None):
     sys.path.insert(0, str(HERE))
     import baselines as bl
 
-    res = {"machine": bl.machine_info(), "overrides": overrides}
+    if a.warm_only and a.cache_dir is None:
+        ap.error("--warm-only needs --cache-dir (a cache that holds the field)")
+    res = {"machine": bl.machine_info(), "overrides": overrides, "quick": a.quick,
+           "cache_dir": None if a.cache_dir is None else str(a.cache_dir)}
     with tempfile.TemporaryDirectory(prefix="dropjax-bench-pipeline-") as tmp:
         tmp = Path(tmp)
-        cache = tmp / "cache"
-        for label in ("cold", "warm"):
+        cache = a.cache_dir if a.cache_dir is not None else tmp / "cache"
+        for label in (("warm",) if a.warm_only else ("cold", "warm")):
             res[label] = run_app(overrides, tmp / label, cache, a.timeout)
-            print(f"{label}: {res[label]['wall_s']:.1f} s wall; stages {res[label]['stages_s']}",
-                  flush=True)
+            st, wall = res[label]["stages_s"], res[label]["wall_s"]
+            tot = sum(st.values()) or 1.0
+            res[label]["share"] = {k: dict(of_stages=round(v / tot, 4), of_wall=round(v / wall, 4))
+                                   for k, v in st.items()}
+            res[label]["share"]["startup_and_other"] = dict(
+                of_stages=None, of_wall=round(max(0.0, wall - tot) / wall, 4))
+            print(f"{label}: {wall:.1f} s wall; stages {st}", flush=True)
+            print("  share of the stages: " + ", ".join(
+                f"{k} {v['of_stages']:.0%}" for k, v in res[label]["share"].items()
+                if v["of_stages"] is not None), flush=True)
     res["machine"]["loadavg_end"] = bl.machine_info().get("loadavg_1_5_15")
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(res, indent=1))

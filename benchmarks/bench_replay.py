@@ -24,6 +24,11 @@ What is measured (one process, the same sondes, float64):
 - optional (`--loop-sondes K`, default 3; 0 skips it): the same NumPy code called once per
   sonde (a plain Python loop over sondes) for K sondes, scaled to `--n-sondes`.
 
+- the same call with `early_exit=False` (the masked scan: every step for every sonde, the
+  integrator before issue 16), interleaved with `fly`: `replay_masked_scan_30_s`,
+  `early_exit_speedup`, `early_exit_equal` (same landed, and y, t_land, accel, wind, cd within
+  1e-12: `early_exit_max_abs_diff`).
+
 Keys: `replay_30_s`, `replay_compile_s`, `numpy_30_s`, `replay_ratio_vs_numpy` (NumPy / dropjax),
 `n_sondes`, `n_steps` (RK4 steps per sonde, landed sondes included: both integrators run them,
 masked), `fall_time_s_median` (simulated), `max_abs_dz_vs_numpy_m`, `max_abs_dvz_vs_numpy_ms`,
@@ -261,9 +266,30 @@ def main(argv=None):
     t0 = time.perf_counter()
     traj = block(fly(batch, law))
     first_s = time.perf_counter() - t0
-    warm = bl.timeit(lambda: fly(batch, law), args.repeats, block)
+    # the masked scan (every step for every sonde: the integrator before issue 16), the same
+    # call with early_exit=False, interleaved with fly so that load hits both alike
+    def masked():
+        return integrate.simulate_batch(batch.model, params, batch.wind, batch.t_release,
+                                        batch.release, batch.z_ground, batch.dt, batch.n_inner,
+                                        batch.n_save, batch.interp, False, early_exit=False)
+
+    traj_masked = block(masked())
+    warm_l, masked_l = [], []
+    for _ in range(args.repeats):
+        warm_l.append(bl.timeit(lambda: fly(batch, law), 1, block)["min"])
+        masked_l.append(bl.timeit(masked, 1, block)["min"])
+    summ = lambda v: {"min": min(v), "median": float(np.median(v)),  # noqa: E731
+                      "all": [round(x, 4) for x in v]}
+    warm, warm_masked = summ(warm_l), summ(masked_l)
+    diff_masked = {k: float(np.max(np.abs(np.where(np.isfinite(a := np.asarray(getattr(
+        traj, k), float)), a - np.asarray(getattr(traj_masked, k), float), 0.0))))
+        for k in ("y", "t_land", "accel", "wind", "cd")}
+    same_as_masked = bool(np.array_equal(np.asarray(traj.landed), np.asarray(traj_masked.landed))
+                          and max(diff_masked.values()) <= 1e-12)
     print(f"dropjax fly: compile {compile_s:.2f} s, first call {first_s:.2f} s, warm "
-          f"{warm['min']:.3f} s (median {warm['median']:.3f})", flush=True)
+          f"{warm['min']:.3f} s (median {warm['median']:.3f}); masked scan "
+          f"{warm_masked['min']:.3f} s (x{warm_masked['min'] / warm['min']:.2f}, max |diff| "
+          f"{diff_masked})", flush=True)
 
     # NumPy, all sondes at once
     pb = NumpyReplay.from_batch(batch, drag)
@@ -310,6 +336,10 @@ def main(argv=None):
         "replay_first_call_s": first_s,
         "numpy_30_s": npt["min"],
         "replay_ratio_vs_numpy": npt["min"] / warm["min"],
+        "replay_masked_scan_30_s": warm_masked["min"],
+        "early_exit_speedup": warm_masked["min"] / warm["min"],
+        "early_exit_equal": same_as_masked,
+        "early_exit_max_abs_diff": diff_masked,
         "numpy_loop_30_s_scaled": None if loop is None else loop["scaled_s"],
         "n_sondes": n,
         "n_steps": n_steps,

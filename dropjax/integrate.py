@@ -70,19 +70,16 @@ class Trajectory:
     t_land: jax.Array
 
 
-def simulate_drop(model, params, wind, t_release, release: Release, dt, n_inner: int,
-                  n_save: int, z_ground=0.0, checkpoint: bool = False) -> Trajectory:
-    """Integrate one drop. `params.aero` must be prepared (`aero.prepare`).
-
-    With `checkpoint=True` each saved interval is rematerialised in the backward
-    pass (`jax.checkpoint`): reverse-mode memory holds one carry per saved sample
-    instead of every RK4 stage of every step (about 4 x n_inner times less).
-    """
+def _drop_start(model, params, wind, t_release, release: Release, dt):
+    """One drop's right-hand side in time since release, its initial state and `dt`."""
     f = lambda tau, y: model.rhs(t_release + tau, y, params, wind)  # noqa: E731
     y0 = model.init(params, wind, t_release, release.z, release.vz_offset, release.alpha0)
-    dtype = y0.dtype
-    dt = jnp.asarray(dt, dtype)
+    return f, y0, jnp.asarray(dt, y0.dtype)
 
+
+def _steps(f, carry, dt, n_inner: int, z_ground):
+    """`n_inner` masked RK4 steps of one drop; `carry` = (k, y, landed, t_land), k the step
+    count since release. A landed sonde is frozen; its landing time is interpolated in the step."""
     def inner(carry, _):
         k, y, landed, t_land = carry
         tau = k * dt
@@ -93,14 +90,36 @@ def simulate_drop(model, params, wind, t_release, release: Release, dt, n_inner:
         y = jnp.where(landed, y, y_new)
         return (k + 1, y, landed | hit, t_land), None
 
+    return jax.lax.scan(inner, carry, None, length=n_inner)[0]
+
+
+def _saved(model, params, wind, t_release, tau, y, landed, dtype):
+    """What a saved sample holds, in `Trajectory` order after `t`."""
+    diag = model.diagnostics(t_release + tau, y, params, wind)
+    return (tau, y, diag["accel"], diag["wind"], diag["cd"],
+            diag.get("alpha", jnp.zeros((), dtype)), landed)
+
+
+def simulate_drop(model, params, wind, t_release, release: Release, dt, n_inner: int,
+                  n_save: int, z_ground=0.0, checkpoint: bool = False) -> Trajectory:
+    """Integrate one drop. `params.aero` must be prepared (`aero.prepare`).
+
+    Every one of the `n_save x n_inner` steps is taken (a landed sonde is frozen by a mask):
+    a plain `lax.scan`, differentiable in forward and reverse mode. The ensembles
+    (`simulate_ensemble`, ...) give the same result but, by default, stop once all their
+    sondes have landed (`early_exit`).
+
+    With `checkpoint=True` each saved interval is rematerialised in the backward
+    pass (`jax.checkpoint`): reverse-mode memory holds one carry per saved sample
+    instead of every RK4 stage of every step (about 4 x n_inner times less).
+    """
+    f, y0, dt = _drop_start(model, params, wind, t_release, release, dt)
+    dtype = y0.dtype
+
     def outer(carry, _):
-        k, y, landed, t_land = carry
-        tau = k * dt
-        diag = model.diagnostics(t_release + tau, y, params, wind)
-        out = (tau, y, diag["accel"], diag["wind"], diag["cd"],
-               diag.get("alpha", jnp.zeros((), dtype)), landed)
-        carry, _ = jax.lax.scan(inner, carry, None, length=n_inner)
-        return carry, out
+        k, y, landed, _ = carry
+        out = _saved(model, params, wind, t_release, k * dt, y, landed, dtype)
+        return _steps(f, carry, dt, n_inner, z_ground), out
 
     if checkpoint:
         outer = jax.checkpoint(outer)
@@ -112,9 +131,103 @@ def simulate_drop(model, params, wind, t_release, release: Release, dt, n_inner:
                       t_land=t_land)
 
 
-@partial(jax.jit, static_argnames=("model", "n_inner", "n_save", "interp", "checkpoint"))
+# --- the ensemble: one masked scan per drop (differentiable), or stop when all have landed ---
+#
+# `_ensemble` runs `simulate_drop` for a batch, vmapped with `axes` = the in_axes of (params,
+# wind, release_times, release, z_ground). With `early_exit` (the default of the public
+# functions) the forward run is `_until_landed`: the same steps, vmapped, in a `lax.while_loop`
+# over saved intervals that stops as soon as every sonde of the batch (of each device's block,
+# when sharded) is on the ground; the saves after that hold the frozen state, as the masked
+# scan would. That skips the steps a masked scan spends on landed sondes (36 % of them in the
+# paper's 80 s runs; docs/performance.md has the measured gain). A `while_loop` has no
+# reverse-mode derivative, so derivatives go through a `custom_jvp` whose rule is the JVP of
+# the masked scan: `jax.jvp`/`jacfwd` and `jax.grad` (which transposes that JVP) see exactly
+# the differentiable scan, and its primal values are the same numbers.
+
+
+def _ensemble(model, params, wind, release_times, release, z_ground, dt, n_inner: int,
+              n_save: int, checkpoint: bool, axes: tuple, early_exit: bool) -> Trajectory:
+    args = (params, wind, release_times, release, z_ground, dt)
+    if early_exit:
+        return _until_landed_jvp((model, n_inner, n_save, checkpoint, axes), *args)
+    return _masked_scan((model, n_inner, n_save, checkpoint, axes), *args)
+
+
+def _masked_scan(static, params, wind, release_times, release, z_ground, dt) -> Trajectory:
+    model, n_inner, n_save, checkpoint, axes = static
+
+    def one(p, w, tr, rel, zg):
+        return simulate_drop(model, p, w, tr, rel, dt, n_inner, n_save, z_ground=zg,
+                             checkpoint=checkpoint)
+
+    return jax.vmap(one, in_axes=axes)(params, wind, release_times, release, z_ground)
+
+
+def _until_landed(static, params, wind, release_times, release, z_ground, dt) -> Trajectory:
+    """`_masked_scan`'s result, integrating saved intervals only until all sondes have landed."""
+    model, n_inner, n_save, _, axes = static
+    pa, wa, ta, ra, za = axes
+    n = release_times.shape[0]
+
+    def start(p, w, tr, rel):
+        _, y0, _ = _drop_start(model, p, w, tr, rel, dt)
+        return y0
+
+    y0 = jax.vmap(start, in_axes=(pa, wa, ta, ra))(params, wind, release_times, release)
+    dtype = y0.dtype
+    dt = jnp.asarray(dt, dtype)
+
+    def interval(p, w, tr, rel, zg, k, y, landed, t_land):  # one drop, one saved interval
+        f, _, _ = _drop_start(model, p, w, tr, rel, dt)
+        return _steps(f, (k, y, landed, t_land), dt, n_inner, zg)[1:]
+
+    interval = jax.vmap(interval, in_axes=(pa, wa, ta, ra, za, None, 0, 0, 0))
+
+    def body(c):
+        s, y, landed, t_land, ys, ls = c
+        ys = jax.lax.dynamic_update_index_in_dim(ys, y, s, 0)     # save-major: in place
+        ls = jax.lax.dynamic_update_index_in_dim(ls, landed, s, 0)
+        y, landed, t_land = interval(params, wind, release_times, release, z_ground,
+                                     s * n_inner, y, landed, t_land)
+        return s + 1, y, landed, t_land, ys, ls
+
+    def cond(c):
+        return (c[0] < n_save) & ~jnp.all(c[2])
+
+    init = (jnp.zeros((), jnp.int32), y0, jnp.zeros((n,), bool), jnp.full((n,), jnp.inf, dtype),
+            jnp.zeros((n_save,) + y0.shape, dtype), jnp.zeros((n_save, n), bool))
+    s_end, y, _, t_land, ys, ls = jax.lax.while_loop(cond, body, init)
+    # saves from s_end on (only if all landed early): the frozen state, landed
+    after = (jnp.arange(n_save) >= s_end)[:, None]
+    ys = jnp.where(after[..., None], y[None], ys).swapaxes(0, 1)
+    ls = (ls | after).swapaxes(0, 1)
+    tau = jnp.arange(n_save, dtype=jnp.int32) * n_inner * dt       # = k * dt, as in the scan
+
+    def diagnose(p, w, tr, y_saves, l_saves):  # one drop, all saves (1/(4 n_inner) of the work)
+        return jax.vmap(lambda tau_, y_, l_: _saved(model, p, w, tr, tau_, y_, l_, dtype))(
+            tau, y_saves, l_saves)
+
+    t, y_out, acc, wd, cd, alpha, lnd = jax.vmap(diagnose, in_axes=(pa, wa, ta, 0, 0))(
+        params, wind, release_times, ys, ls)
+    return Trajectory(t=t, y=y_out, accel=acc, wind=wd, cd=cd, alpha=alpha, landed=lnd,
+                      t_land=t_land)
+
+
+_until_landed_jvp = jax.custom_jvp(_until_landed, nondiff_argnums=(0,))
+
+
+@_until_landed_jvp.defjvp
+def _until_landed_rule(static, primals, tangents):
+    return jax.jvp(partial(_masked_scan, static), primals, tangents)
+
+
+_STATIC = ("model", "n_inner", "n_save", "interp", "checkpoint", "early_exit")
+
+
+@partial(jax.jit, static_argnames=_STATIC)
 def simulate_ensemble(model, params, wind, release_times, release: Release, dt, n_inner: int,
-                      n_save: int, interp: str = "cubic", checkpoint: bool = False) -> Trajectory:
+                      n_save: int, interp: str = "cubic", checkpoint: bool = False,
+                      early_exit: bool = True) -> Trajectory:
     """All drops in one jitted call: `simulate_drop` vmapped over `release_times`.
 
     **Arguments:**
@@ -126,13 +239,16 @@ def simulate_ensemble(model, params, wind, release_times, release: Release, dt, 
     - `interp`: coefficient interpolation, 'cubic' or 'linear' (static).
     - `checkpoint`: rematerialise saved intervals in reverse mode (static; see
       `simulate_drop`). Forward results are identical.
+    - `early_exit`: stop integrating once every drop has landed (static, default True); the
+      remaining saves hold the frozen state, as with `False` (every step taken, masked).
+      Same results; derivatives (`jax.grad`, `jax.jvp`, `jacfwd`) always go through the
+      masked scan.
 
     **Returns:** `Trajectory` with a leading (n_drops,) axis.
     """
     p = dataclasses.replace(params, aero=aero_mod.prepare(params.aero, interp))
-    one = lambda tr: simulate_drop(model, p, wind, tr, release, dt, n_inner, n_save,  # noqa: E731
-                                   checkpoint=checkpoint)
-    return jax.vmap(one)(release_times)
+    return _ensemble(model, p, wind, release_times, release, 0.0, dt, n_inner, n_save,
+                     checkpoint, (None, None, 0, None, None), early_exit)
 
 
 def release_is_per_drop(release: Release) -> bool:
@@ -140,10 +256,10 @@ def release_is_per_drop(release: Release) -> bool:
     return any(jnp.ndim(x) > 0 for x in jax.tree_util.tree_leaves(release))
 
 
-@partial(jax.jit, static_argnames=("model", "n_inner", "n_save", "interp", "checkpoint"))
+@partial(jax.jit, static_argnames=_STATIC)
 def simulate_ensemble_per_drop(model, params, wind, release_times, release: Release, dt,
                                n_inner: int, n_save: int, interp: str = "cubic",
-                               checkpoint: bool = False) -> Trajectory:
+                               checkpoint: bool = False, early_exit: bool = True) -> Trajectory:
     """All drops in one jitted call, each with its own release: `simulate_drop` vmapped over
     (release time, release).
 
@@ -155,17 +271,14 @@ def simulate_ensemble_per_drop(model, params, wind, release_times, release: Rele
     p = dataclasses.replace(params, aero=aero_mod.prepare(params.aero, interp))
     n = release_times.shape[0]
     rel = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,)), release)
-
-    def one(tr, r):
-        return simulate_drop(model, p, wind, tr, r, dt, n_inner, n_save, checkpoint=checkpoint)
-
-    return jax.vmap(one)(release_times, rel)
+    return _ensemble(model, p, wind, release_times, rel, 0.0, dt, n_inner, n_save, checkpoint,
+                     (None, None, 0, 0, None), early_exit)
 
 
-@partial(jax.jit, static_argnames=("model", "n_inner", "n_save", "interp", "checkpoint"))
+@partial(jax.jit, static_argnames=_STATIC)
 def simulate_batch(model, params, wind, release_times, release: Release, z_ground, dt,
                    n_inner: int, n_save: int, interp: str = "cubic",
-                   checkpoint: bool = False) -> Trajectory:
+                   checkpoint: bool = False, early_exit: bool = True) -> Trajectory:
     """Different sondes in one jitted call: each with its own parameters, air, drag law, wind,
     release and ground height (the replay of measured falls).
 
@@ -176,9 +289,7 @@ def simulate_batch(model, params, wind, release_times, release: Release, z_groun
 
     **Returns:** `Trajectory` with a leading (n_sondes,) axis.
     """
-    def one(p, w, tr, rel, zg):
-        p = dataclasses.replace(p, aero=aero_mod.prepare(p.aero, interp))
-        return simulate_drop(model, p, w, tr, rel, dt, n_inner, n_save, z_ground=zg,
-                             checkpoint=checkpoint)
-
-    return jax.vmap(one)(params, wind, release_times, release, z_ground)
+    p = dataclasses.replace(params, aero=jax.vmap(partial(aero_mod.prepare, interp=interp))(
+        params.aero))
+    return _ensemble(model, p, wind, release_times, release, z_ground, dt, n_inner, n_save,
+                     checkpoint, (0, 0, 0, 0, 0), early_exit)
