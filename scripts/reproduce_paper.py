@@ -1,14 +1,16 @@
 """Regenerate the equivalents of Li & Miller (2013) Figs. 4-20 and their numbers.
 
     python scripts/reproduce_paper.py --out paper_figures            # full paper size
-    python scripts/reproduce_paper.py --out /tmp/quick --size small  # a quick look
+    python scripts/reproduce_paper.py --out /tmp/quick --size small  # a quick look (< 1 min)
 
 Runs `dropjax-simulate`'s pipeline (the same code, through the Hydra compose API)
 for: the alternative model with I1 (and the point model on the same releases),
 I2 and I3, and the point model on its own; then draws every figure into --out
 and writes `results.json` and `results.md` (the paper's Section 4 results beside
-ours). Figures 5-7 (coefficients at each tunnel speed) and 11 (a sketch) have no
-equivalent: the tables we ship are speed independent (the paper found the
+ours, with the ensemble size beside each number and, per row, whether the comparison needs the
+full size: a `--size small` run, 50 drops on a 13.7 min field, cannot decide the rows scored
+against the field's statistics). Figures 5-7 (coefficients at each tunnel speed) and 11 (a
+sketch) have no equivalent: the tables we ship are speed independent (the paper found the
 coefficients Reynolds-number independent above 10 m/s).
 """
 
@@ -112,35 +114,95 @@ def main(argv=None):
     sa, sp = summaries["alternative_I1"], summaries["point"]
     results = {"size": args.size, "inertia_difference": d_inertia, "summaries": summaries}
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
-    rows = [
+    has = np.isfinite(pa["truth_ti"]) & (pa["count"] > 0)
+    bias = {f"{tag}_{m}": float(100 * np.nanmean((p[f"ti_{m}"] - p["truth_ti"])[has]))
+            for tag, p in (("alt", pa), ("point", pp)) for m in ("raw", "find1", "find1_filt")
+            if f"ti_{m}" in p}
+    n_drops = int(sa["n_drops"])
+    minutes = fc.nt * fc.dt / 60.0
+    md = results_table(rows(sa, sp, d_inertia, bias), n_drops, minutes, args.size)
+    (out / "results.md").write_text(md)
+    print(md)
+
+
+def _triple(d, fmt="{:.2f}"):
+    return " / ".join(fmt.format(d[m]) for m in ("raw", "find1", "find2"))
+
+
+def rows(sa, sp, d_inertia, bias):
+    """The results table: (result, paper, dropjax, needs the full size).
+
+    `needs the full size` marks the comparisons whose numbers are scores against the field's
+    own statistics: at the small size (50 drops) their sampling error is larger than the
+    differences the paper reports, so a small run neither confirms nor contradicts them (the
+    `vs sampled` numbers, against the true wind at the same samples, remove it). The others are
+    per sample or per drop and need no large ensemble.
+    """
+    def vs(s, key, unit):
+        return f"; vs sampled truth: {_triple(s[key])} {unit}"
+
+    return [
         ("Fig. 9 inertia I1 vs I2/I3", "within +-1.5 m/s",
          f"max {max(d['max_abs_ms'] for d in d_inertia.values()):.2f} m/s; "
-         f"{100 * min(d['frac_within_1.5'] for d in d_inertia.values()):.1f} % of samples within 1.5"),
-        ("Fig. 12 point vs alternative", "up to 4 m/s", f"max {sa.get('max_model_difference_ms', float('nan')):.2f} m/s, "
-         f"median of per-drop max {sa.get('model_difference_median_of_drop_max_ms', float('nan')):.2f} m/s"),
+         f"{100 * min(d['frac_within_1.5'] for d in d_inertia.values()):.1f} % of samples "
+         "within 1.5",
+         False),
+        ("Fig. 12 point vs alternative", "up to 4 m/s",
+         f"max {sa.get('max_model_difference_ms', float('nan')):.2f} m/s, median of per-drop max "
+         f"{sa.get('model_difference_median_of_drop_max_ms', float('nan')):.2f} m/s", False),
         ("Fig. 13 mean RMSE point raw/find1/find2", "find better than raw",
-         " / ".join(f"{sp['mean_rmse_ms'][m]:.2f}" for m in ("raw", "find1", "find2")) + " m/s"),
+         _triple(sp["mean_rmse_ms"]) + " m/s" + vs(sp, "mean_rmse_vs_sampled_ms", "m/s"), True),
         ("Fig. 13 mean RMSE alternative raw/find1/find2", "find better than raw; find2-find1 < 0.1",
-         " / ".join(f"{sa['mean_rmse_ms'][m]:.2f}" for m in ("raw", "find1", "find2")) + " m/s"),
+         _triple(sa["mean_rmse_ms"]) + " m/s" + vs(sa, "mean_rmse_vs_sampled_ms", "m/s"), True),
         ("Fig. 14 TI RMSE point raw/find1/find2", "find better than raw",
-         " / ".join(f"{sp['ti_rmse_pct'][m]:.2f}" for m in ("raw", "find1", "find2")) + " %"),
-        ("Fig. 14 TI RMSE alternative raw/find1/find2", "find overestimates TI",
-         " / ".join(f"{sa['ti_rmse_pct'][m]:.2f}" for m in ("raw", "find1", "find2")) + " %"),
-        ("Fig. 15 abs(z'') <= 2 m/s^2", "mostly", f"{100 * sa['vertical_accel_within_2_frac']:.1f} % of samples"),
-        ("Fig. 16 filtered TI RMSE alternative raw/find1/find2", "overestimation mostly removed",
-         " / ".join(f"{sa['ti_rmse_pct_filtered'][m]:.2f}" for m in ("raw", "find1", "find2")) + " %"),
+         _triple(sp["ti_rmse_pct"]) + " %" + vs(sp, "ti_rmse_vs_sampled_pct", "%"), True),
+        ("Fig. 14 TI RMSE alternative raw/find1/find2", "find better than raw; find2-find1 < 0.5 %",
+         _triple(sa["ti_rmse_pct"]) + " %" + vs(sa, "ti_rmse_vs_sampled_pct", "%"), True),
+        ("TI bias (TI - true TI, mean over bins), alternative / point", "alternative: find "
+         "overestimates TI; raw TI higher than with the point model",
+         f"find1 {bias['alt_find1']:+.2f} / {bias['point_find1']:+.2f} points; "
+         f"raw {bias['alt_raw']:+.2f} / {bias['point_raw']:+.2f}", True),
+        ("Fig. 15 abs(z'') <= 2 m/s^2", "mostly",
+         f"{100 * sa['vertical_accel_within_2_frac']:.1f} % of samples", False),
+        ("Fig. 16 filtered TI alternative", "overestimation mostly removed",
+         f"TI RMSE raw/find1/find2 {_triple(sa['ti_rmse_pct_filtered'])} %; find1 TI bias "
+         f"{bias['alt_find1_filt']:+.2f} points (unfiltered {bias['alt_find1']:+.2f})", True),
         ("Fig. 17 w error, eq19 vs conventional", "about 70 % lower",
          f"{sa['w_mae_ms']['eq19']:.2f} vs {sa['w_mae_ms']['conventional']:.2f} m/s "
-         f"({sa['w_error_reduction_eq19_pct']:.0f} % lower)"),
+         f"({sa['w_error_reduction_eq19_pct']:.0f} % lower)", False),
         ("Fig. 18 flux RMSE conventional / eq19", "eq19 better",
-         f"{sa['flux_rmse_m2s2']['conventional']:.3f} / {sa['flux_rmse_m2s2']['eq19']:.3f} m^2/s^2"),
+         f"{sa['flux_rmse_m2s2']['conventional']:.3f} / {sa['flux_rmse_m2s2']['eq19']:.3f} m^2/s^2",
+         True),
         ("Figs. 19-20 'true az' (CD 0.61) vs eq19 (CD(alpha))", "about 1.1 vs 0.3 m/s",
          f"{sa['w_mae_ms']['eq19_const_cd']:.2f} vs {sa['w_mae_ms']['eq19']:.2f} m/s "
-         f"(fd z', z'' with CD 0.61: {sa['w_mae_ms']['eq19_fd_const_cd']:.2f})"),
+         f"(fd z', z'' with CD 0.61: {sa['w_mae_ms']['eq19_fd_const_cd']:.2f})", False),
+        ("Eq. 19 (CD(alpha)) with z', z'' from the 2 Hz heights, w RMS", "(not studied)",
+         f"backward differences {sa['w_rmse_ms']['eq19_fd']:.2f}, spline "
+         f"{sa['w_rmse_ms']['eq19_spline']:.2f} vs conventional "
+         f"{sa['w_rmse_ms']['conventional_fd']:.2f} m/s (simulated z', z'': "
+         f"{sa['w_rmse_ms']['eq19']:.2f})", False),
     ]
-    md = ["| result | paper | dropjax |", "|---|---|---|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows]
-    (out / "results.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+
+
+def results_table(table, n_drops, minutes, size) -> str:
+    """`results.md`: the rows with the ensemble size beside each number, and a caveat for
+    the comparisons a small run cannot decide."""
+    head = [f"Li & Miller (2013) results beside dropjax's, `--size {size}`: {n_drops} drops on a "
+            f"{minutes:.1f} min field (the paper: 1,000 drops, 109 min).", ""]
+    if size != "paper":
+        head += ["**A small run does not test the rows marked 'needs the full size'.** Their "
+                 "numbers are scores against the field's own statistics; with "
+                 f"{n_drops} drops their sampling error is larger than the differences the paper "
+                 "reports (they can contradict it here and agree at full size). The 'vs sampled "
+                 "truth' numbers remove that error. Run `--size paper` for those rows.", ""]
+    lines = ["| result | paper | dropjax | ensemble | needs the full size |",
+             "|---|---|---|---|---|"]
+    for a, b, c, full in table:
+        flag = "yes" if full else "no"
+        if full and size != "paper":
+            flag = "**yes: not decided here**"
+        lines.append(f"| {a} | {b} | {c} | {n_drops} drops | {flag} |")
+    return "\n".join(head + lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -185,6 +185,32 @@ def test_both_cospectra_integrate_to_the_esdu_flux(z):
         assert got == pytest.approx(_kaimal_form(f), rel=1e-9)
 
 
+def _public_kaimal_suw(f, speed, z, u_star):
+    """Transcribed from github.com/FM-Ahmed/Wind-and-waves, Wind/KaimalModel.py (commit
+    447425775c675ba4082e4a6c362dcd0c96045eb2), found with the search tool: `fr = f*z/U;
+    coeff = u_star**2/f; Suw = -14*fr/(1+9.6*fr)**(2.4); Suw = Suw*coeff`."""
+    fr = f * z / speed
+    return -14.0 * fr / (1.0 + 9.6 * fr) ** 2.4 * u_star**2 / f
+
+
+@pytest.mark.parametrize("z", [5.0, 100.0, 600.0])
+def test_kaimal_matches_a_public_implementation(z):
+    """Ours with <u'w'> = -(25/24) u*^2 (Kaimal's own total) is that implementation's Suw."""
+    from dropjax.windfield.spectra import kaimal_uw
+    speed, u_star = 30.0, 2.05
+    n = np.logspace(-4, 1, 11)
+    ours = np.asarray(kaimal_uw(jnp.asarray(n), z, speed, -(25.0 / 24.0) * u_star**2))
+    np.testing.assert_allclose(ours, _public_kaimal_suw(n, speed, z, u_star), rtol=1e-12)
+    # a variant in the wild: a public MATLAB Mann-model script (found with the search tool; the
+    # index did not name its repository) plots the two-sided 7 k (1 + 9.6 k)^(-7/3), i.e. 14 f
+    # (1 + 9.6 f)^(-7/3) one-sided, Kaimal's inertial-range exponent instead of the fit's 2.4:
+    # the shapes differ by the factor (1 + 9.6 f)^(1/15), under 20 % up to f = 1
+    f = np.logspace(-3, 0, 7)
+    ratio = (14 * f * (1 + 9.6 * f) ** (-7 / 3)) / _kaimal_form(f)
+    np.testing.assert_allclose(ratio, (1 + 9.6 * f) ** (2.4 - 7 / 3), rtol=1e-12)
+    assert ratio.max() < 1.2
+
+
 def test_kaimal_puts_more_flux_above_0p2_hz():
     fr = {}
     for name, p in (("solari_piccardo", P64), ("kaimal", PK64)):
