@@ -25,6 +25,11 @@ defaults:
 hydra:
   searchpath:
     - pkg://dropjax.configs.calibrate   # target, data, optimizer (a package: works from a wheel)
+  callbacks:
+    validate:       # every setting checked before Hydra creates the run (or sweep) folder
+      _target_: dropjax.validate.ValidateFirst
+      check: dropjax.apps.calibrate.check_settings
+      app: dropjax-calibrate
 
 # The rest of the experiment, with the keys of dropjax-simulate's config
 # (dropjax.simconfig.build_simulation). These repeat simulate.yaml's values where they agree

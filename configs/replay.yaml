@@ -32,6 +32,11 @@ output:
   netcdf: replay.nc
 
 hydra:
+  callbacks:
+    validate:       # every setting checked before Hydra creates the run (or sweep) folder
+      _target_: dropjax.validate.ValidateFirst
+      check: dropjax.apps.replay.check_settings
+      app: dropjax-replay
   run:
     dir: outputs/replay/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:

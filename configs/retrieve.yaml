@@ -26,6 +26,11 @@ output:
   folder: sondes       # one CF netCDF per sonde, in this subfolder
 
 hydra:
+  callbacks:
+    validate:       # every setting checked before Hydra creates the run (or sweep) folder
+      _target_: dropjax.validate.ValidateFirst
+      check: dropjax.apps.retrieve.check_settings
+      app: dropjax-retrieve
   run:
     dir: outputs/retrieve/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:

@@ -41,5 +41,9 @@ output:
 
 hydra:
   callbacks:
+    validate:       # every setting checked before Hydra creates the run (or sweep) folder
+      _target_: dropjax.validate.ValidateFirst
+      check: dropjax.apps.simulate.check_settings
+      app: dropjax-simulate
     aggregate:      # writes comparison.{json,md} at the end of a -m sweep
       _target_: dropjax.apps.aggregate.AggregateSweep

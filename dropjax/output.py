@@ -1,14 +1,20 @@
-"""Write simulated trajectories to netCDF with CF names and units.
+"""Write simulated trajectories to netCDF with CF names and units; read them back.
 
-Layout of `trajectories.nc`: dims (drop, time); `time` is seconds since each
-sonde's release (the same grid for all drops), `release_time` (drop) the
-release time in the wind field. Samples after a sonde has landed are NaN;
-`landing_time` (drop) says when. Written to a temporary file and renamed, so a
+Layout of `trajectories.nc`, a CF discrete sampling geometry of trajectories (CF 1.8,
+section 9, the orthogonal multidimensional representation of appendix H.4): dims
+`(trajectory, obs)`; `trajectory` (the drop index, `cf_role = trajectory_id`);
+`time(trajectory, obs)` seconds since `cf.TIME_EPOCH` in the wind field's clock;
+`time_since_release(obs)` (s, the same grid for all drops); `x, y, z` coordinates (axis X, Y,
+Z; z positive up); `release_time` and `landing_time` per trajectory. Samples after a sonde
+has landed are NaN. The global attributes hold the settings (`release_z_m`, `vz_offset_ms`,
+`mass_kg`, ...) and the whole resolved config as JSON (`dropjax_config`), so a reader can
+simulate the same experiment. Every write goes to a temporary file and is renamed, so a
 failed write never leaves a half-written file.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -18,8 +24,37 @@ import xarray as xr
 
 from . import cf
 
-def trajectory_dataset(traj, state_names, release_times, meta: dict) -> xr.Dataset:
-    """An xarray Dataset of an ensemble `Trajectory` (numpy-converted here)."""
+#: Dimension names of trajectories.nc: the ensemble member and the saved sample.
+TRAJECTORY_DIMS = ("trajectory", "obs")
+
+
+def _attr_value(v):
+    """A netCDF-safe global attribute value (numbers as numbers, the rest as text)."""
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return v.item() if isinstance(v, np.generic) else v
+    return str(v)
+
+
+def history(app: str) -> str:
+    """A CF `history` line: when and by what the file was written."""
+    from datetime import UTC, datetime
+
+    return f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ} written by {app} (dropjax)"
+
+
+def trajectory_dataset(traj, state_names, release_times, meta: dict,
+                       config: dict | None = None) -> xr.Dataset:
+    """An xarray Dataset of an ensemble `Trajectory` (numpy-converted here).
+
+    **Arguments:** `traj` the ensemble `Trajectory`; `state_names` the model's state
+    names; `release_times` (n,) s; `meta` the simulation's settings (`Simulation.meta`, written
+    as global attributes); `config` the resolved app config (plain dict; written as the JSON
+    attribute `dropjax_config`), or None.
+
+    **Returns:** the CF trajectory Dataset described in the module docstring.
+    """
     y = np.asarray(traj.y, dtype=float)
     landed = np.asarray(traj.landed)
     cols = {n: y[..., i] for i, n in enumerate(state_names)}
@@ -31,27 +66,40 @@ def trajectory_dataset(traj, state_names, release_times, meta: dict) -> xr.Datas
         cols["theta"] = np.degrees(cols["theta"])
         cols["omega"] = np.degrees(cols["omega"])
         cols["alpha"] = np.degrees(np.asarray(traj.alpha, float))
-    data = {}
-    for name in cf.VARIABLES:
-        if name not in cols:
-            continue
-        v = np.where(landed, np.nan, cols[name])
-        data[name] = (("drop", "time"), v, cf.attrs(name))
+    data = {name: (TRAJECTORY_DIMS, np.where(landed, np.nan, cols[name]), cf.attrs(name))
+            for name in cf.VARIABLES if name in cols}
     t = np.asarray(traj.t, float)[0]
-    ds = xr.Dataset(
-        data,
-        coords={
-            "drop": ("drop", np.arange(y.shape[0]), {"long_name": "drop index"}),
-            "time": ("time", t, {"units": "s", "long_name": "time since release"}),
-            "release_time": ("drop", np.asarray(release_times, float),
-                             {"units": "s", "long_name": "release time in the wind field"}),
-        },
-    )
-    ds["landing_time"] = ("drop", np.asarray(traj.t_land, float),
-                          {"units": "s", "long_name": "time since release at landing (inf: did not land)"})
+    rt = np.asarray(release_times, float)
+    n = y.shape[0]
+    c = cf.TRAJECTORY_COORDS
+    coords = {
+        "trajectory": ("trajectory", np.arange(n, dtype=np.int32), dict(c["trajectory"])),
+        "time": (TRAJECTORY_DIMS, rt[:, None] + t[None, :], dict(c["time"])),
+        "time_since_release": ("obs", t, dict(c["time_since_release"])),
+    }
+    for k in ("x", "y", "z"):  # the space coordinates of every data variable
+        coords[k] = data.pop(k)
+    ds = xr.Dataset(data, coords=coords)
+    ds["release_time"] = ("trajectory", rt, dict(c["release_time"]))
+    ds["landing_time"] = ("trajectory", np.asarray(traj.t_land, float), dict(c["landing_time"]))
     ds.attrs = {"Conventions": "CF-1.8", "title": "dropjax simulated dropsonde trajectories",
-                "featureType": "trajectory",
-                **{k: (str(v) if not isinstance(v, (int, float)) else v) for k, v in meta.items()}}
+                "featureType": "trajectory", "source": "dropjax-simulate",
+                "history": history("dropjax-simulate"),
+                **{k: _attr_value(v) for k, v in meta.items()}}
+    if config is not None:
+        ds.attrs["dropjax_config"] = json.dumps(json_ready(config))
+    return ds
+
+
+def trajectories_layout(ds: xr.Dataset) -> xr.Dataset:
+    """A trajectories Dataset in the current layout (dims `(trajectory, obs)`, a float
+    `time_since_release(obs)` in s): the file as written, or one written before the CF
+    layout (dims `(drop, time)`, `time` in s since release), renamed. Cheap (no copy of the
+    data)."""
+    if "drop" in ds.dims and "trajectory" not in ds.dims:
+        ds = ds.rename({"drop": "trajectory"})
+        if "time" in ds.dims:
+            ds = ds.rename_dims({"time": "obs"}).rename_vars({"time": "time_since_release"})
     return ds
 
 
@@ -83,9 +131,19 @@ def save_figure(fig, path, dpi: int = 110) -> str:
     return str(path)
 
 
-def write_atomic(ds: xr.Dataset, path: str | Path) -> Path:
-    """Write `ds` to netCDF at `path` via a temporary file in the same folder."""
-    return atomic_write(path, ds.to_netcdf)
+def write_atomic(ds: xr.Dataset, path: str | Path, encoding: dict | None = None) -> Path:
+    """Write `ds` to netCDF at `path` via a temporary file in the same folder (`encoding`
+    as `xarray.Dataset.to_netcdf`'s). CF details every writer shares are added here: no
+    `_FillValue` on float coordinates (CF 2.5.1; a NaN is still read as NaN) unless
+    `encoding` says otherwise, and a `history` line when the dataset has none."""
+    enc = {k: {"_FillValue": None} for k in ds.coords
+           if ds[k].dtype.kind == "f" and "_FillValue" not in ds[k].encoding}
+    for k, v in (encoding or {}).items():
+        enc[k] = {**enc.get(k, {}), **v}
+    if "history" not in ds.attrs:
+        ds = ds.copy(deep=False)
+        ds.attrs = {**ds.attrs, "history": history(str(ds.attrs.get("source", "dropjax")))}
+    return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, encoding=enc))
 
 
 def json_ready(obj):

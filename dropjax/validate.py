@@ -4,6 +4,10 @@
 DictConfig), records what is wrong (`number`, `choice`, or `errors.append` for a check of the
 app's own) and `fail_if_any` raises ONE `ConfigError` listing them all; apps turn it into one
 message and exit status 2. `check_writable` checks a run directory the same way.
+
+`ValidateFirst`, a Hydra callback each app's root config names, runs the app's settings check
+before Hydra creates the run directory (`on_run_start`) or the sweep directory (every job of
+a `-m` sweep, `on_multirun_start`): a bad setting writes nothing, not even an empty folder.
 """
 from __future__ import annotations
 
@@ -11,8 +15,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "Checker", "check_writable", "plain", "lookup", "preflight_output",
-           "preflight_or_exit"]
+__all__ = ["Checker", "ConfigError", "ValidateFirst", "check_writable", "lookup", "plain",
+           "preflight_or_exit", "preflight_output", "probe_grid"]
+
+try:
+    from hydra.experimental.callback import Callback as _Callback
+except ImportError:  # pragma: no cover - hydra is a dependency
+    _Callback = object
 
 
 class ConfigError(ValueError):
@@ -70,6 +79,18 @@ class Checker:
             raise ConfigError("invalid configuration:\n  " + "\n  ".join(self.errors))
 
 
+def probe_grid(fcfg):
+    """A stand-in `GriddedWind` of a field config's extent (zeros, two heights), so the
+    simulation's settings are checked before the field is generated."""
+    import jax.numpy as jnp
+
+    from .wind import GriddedWind
+
+    return GriddedWind(uvw=jnp.zeros((fcfg.nt, 2, 3), jnp.float32),
+                       t0=jnp.asarray(0.0), dt=jnp.asarray(fcfg.dt), z0=jnp.asarray(fcfg.dz),
+                       dz=jnp.asarray(fcfg.dz * (fcfg.nz - 1)))
+
+
 def check_writable(out_dir, report: str | None = None) -> None:
     """The run directory can be created and written, or `ConfigError` naming it (before any
     work: nothing is computed for a run that could not be saved). `report`: the file the run
@@ -121,3 +142,90 @@ def preflight_or_exit(app: str) -> None:
         print(f"{app}: {err}", file=sys.stderr)
         sys.exit(2)
 
+
+
+#: At most this many jobs of a sweep are checked before it starts (each is one compose).
+MAX_SWEEP_JOBS_CHECKED = 256
+
+
+class ValidateFirst(_Callback):
+    """Hydra callback: the app's settings check before Hydra writes anything.
+
+    **Arguments** (from the app's root config, `hydra.callbacks.validate`):
+    - `check`: dotted name of a function `check(cfg)` (the task config, without `hydra`)
+      that raises `ValueError` (`ConfigError`, `CalibrationError`) naming each bad setting.
+    - `app`: the command name that starts the message.
+
+    In a run, `on_run_start` checks the config before the run directory exists; in a
+    multirun, `on_multirun_start` composes and checks every job of the basic sweeper (up to
+    `MAX_SWEEP_JOBS_CHECKED`; another sweeper: the base config) before the sweep directory
+    exists. A bad setting prints one message and exits with status 2.
+    """
+
+    def __init__(self, check: str, app: str):
+        self.check_name, self.app = check, app
+
+    def _check(self, config, label: str = "") -> None:
+        import copy
+        import importlib
+        import logging
+        import sys
+
+        from omegaconf import open_dict
+
+        logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)  # no "no TPU" line
+
+        module, _, name = self.check_name.rpartition(".")
+        check = getattr(importlib.import_module(module), name)
+        task = copy.deepcopy(config)
+        with open_dict(task):
+            task.pop("hydra", None)
+        try:
+            check(task)
+        except ValueError as err:
+            print(f"{self.app}: {label}{err}", file=sys.stderr)
+            sys.exit(2)
+
+    def on_run_start(self, config, **kwargs) -> None:
+        self._check(config)
+
+    def on_multirun_start(self, config, **kwargs) -> None:
+        import sys
+
+        jobs = _sweep_jobs(config)
+        if jobs is None:
+            self._check(config)
+            return
+        loader = _config_loader()
+        for i, overrides in enumerate(jobs[:MAX_SWEEP_JOBS_CHECKED]):
+            label = f"sweep job {i} ({' '.join(overrides)}): "
+            try:
+                job_cfg = loader.load_sweep_config(config, list(overrides))
+            except Exception as err:  # noqa: BLE001 - Hydra's composition error, one line
+                print(f"{self.app}: {label}{err}", file=sys.stderr)
+                sys.exit(2)
+            self._check(job_cfg, label)
+
+
+def _config_loader():
+    from hydra.core.global_hydra import GlobalHydra
+
+    return GlobalHydra.instance().config_loader()
+
+
+def _sweep_jobs(config) -> list[list[str]] | None:
+    """The override lists of the jobs of a basic-sweeper multirun, or None (another
+    sweeper: its jobs are not known before it runs)."""
+    from omegaconf import OmegaConf
+
+    target = str(OmegaConf.select(config, "hydra.sweeper._target_", default=""))
+    if not target.endswith("BasicSweeper"):
+        return None
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    params = OmegaConf.select(config, "hydra.sweeper.params", default=None) or {}
+    args = [f"{k}={v}" for k, v in params.items()]
+    args += list(OmegaConf.to_container(config.hydra.overrides.task, resolve=False))
+    parsed = OverridesParser.create(config_loader=_config_loader()).parse_overrides(args)
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]

@@ -22,9 +22,9 @@ def test_simulate_writes_cf_trajectories(tmp_path):
     r = _simulate(tmp_path, "wind=loglaw", "ensemble.n_drops=6")
     assert r.returncode == 0, r.stderr
     ds = xr.open_dataset(tmp_path / "trajectories.nc")
-    assert dict(ds.sizes) == {"drop": 6, "time": 161}  # 80 s at 2 Hz
+    assert dict(ds.sizes) == {"trajectory": 6, "obs": 161}  # 80 s at 2 Hz
     for v in ("x", "y", "z", "vx", "vy", "vz", "theta", "alpha", "omega"):
-        assert v in ds and ds[v].dims == ("drop", "time") and "units" in ds[v].attrs
+        assert v in ds and ds[v].dims == ("trajectory", "obs") and "units" in ds[v].attrs
     assert ds.z.attrs["units"] == "m" and ds.vz.attrs["units"] == "m s-1"
     assert ds.alpha.attrs["units"] == "degree"
     # CF has no standard name for a platform's velocity components (dropjax/cf.py): long names
@@ -32,9 +32,9 @@ def test_simulate_writes_cf_trajectories(tmp_path):
     assert ds.vx.attrs["long_name"] == "eastward velocity of the sonde"
     assert ds.attrs["model"] == "alternative" and ds.attrs["Conventions"].startswith("CF")
     # every sonde fell from 600 m and landed; samples after landing are NaN
-    assert np.allclose(ds.z.isel(time=0), 600.0)
+    assert np.allclose(ds.z.isel(obs=0), 600.0)
     assert np.isfinite(ds.landing_time).all() and (ds.landing_time < 80).all()
-    assert np.isnan(ds.z.isel(time=-1)).all()
+    assert np.isnan(ds.z.isel(obs=-1)).all()
     assert np.nanmin(ds.z.values) >= 0.0
     assert not list(tmp_path.glob(".trajectories.nc.*"))  # no temporary left behind
 
@@ -44,8 +44,9 @@ def test_point_model_has_no_pitch_variables(tmp_path):
     assert r.returncode == 0, r.stderr
     ds = xr.open_dataset(tmp_path / "trajectories.nc")
     assert "theta" not in ds and ds.attrs["model"] == "point"
-    # (xarray: `drop` is also a keyword of isel/sel, so index the dim with a dict)
-    assert float(ds.vz.isel({"drop": 0, "time": 20})) == pytest.approx(-11.6, abs=0.2)
+    one = ds.isel(trajectory=0)  # issue 15: one trajectory (the dim is no isel keyword)
+    assert one.vz.dims == ("obs",) and one.sizes == {"obs": ds.sizes["obs"]}
+    assert float(one.vz.isel(obs=20)) == pytest.approx(-11.6, abs=0.2)
 
 
 def test_bad_value_gives_one_clear_message_and_no_file(tmp_path):

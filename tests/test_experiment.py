@@ -60,7 +60,10 @@ def test_profiles_file_and_figures(experiment):
     np.testing.assert_allclose(ds.height.values[:2], [3.0, 9.0])
     for k in ("truth_mean", "truth_ti", "truth_flux", "mean_find1", "ti_find1", "flux_eq19"):
         assert k in ds and np.isfinite(ds[k].values[10:95]).all(), k
-    assert ds["u"].dims == ("drop", "time") and ds["u"].attrs["standard_name"] == "eastward_wind"
+    # a retrieval, not the truth: a long name and the method, no CF standard name (issue 15)
+    assert ds["u"].dims == ("trajectory", "obs") and "standard_name" not in ds["u"].attrs
+    assert "find1" in ds["u"].attrs["long_name"] and "Hock" in ds["u"].attrs["comment"]
+    assert ds["truth_mean"].attrs["standard_name"] == "eastward_wind"
     # about 60 drops x 1 sample per 6 m bin
     assert 40 < np.median(ds["count"].values) < 80
     for f in ("mean_ti.png", "w_error.png", "flux_error.png", "vertical_accel.png"):

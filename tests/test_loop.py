@@ -88,7 +88,10 @@ def test_hidden_effect_is_named_first_and_residual_drops(loop_runs, effect):
     # nothing else is needed to explain these falls
     assert r["effects_added"] == [effect], r["effects_added"]
     step = r["steps"][0]
-    assert step["criterion"]["score_gain"] > 0 or effect == "gps_noise"
+    if effect == "sonde_drag_scatter":  # a variance effect: its split-half test decides
+        assert step["criterion"]["variance_test"]["z"] > 2.0
+    else:
+        assert step["criterion"]["score_gain"] > 0 or effect == "gps_noise"
     if effect == "gps_noise":
         # white noise cannot be predicted: the RMS stays, the likelihood improves
         assert step["criterion"]["nll_gain"] > 0.05

@@ -67,9 +67,24 @@ def run(cfg, out_dir: Path) -> dict:
     return tasks.get(c["target"].get("kind"), run_fit)(c, out_dir)
 
 
+def _iterations(bar, every: int = 10):
+    """The optimizer's per-iteration callback: each iteration a step of the progress bar
+    (its loss and value beside it), every `every`-th (and the first) a line in the log."""
+    count = [0]
+
+    def report(msg: str) -> None:
+        count[0] += 1
+        bar.update(1)
+        bar.set_postfix_str(" ".join(msg.split()[2:]), refresh=False)
+        (log.info if count[0] % every == 1 or every == 1 else log.debug)("%s", msg)
+
+    return report
+
+
 def run_fit(c: dict, out_dir: Path) -> dict:
     """Targets scalar and table: observations, fit, identifiability, outputs."""
     from dropjax import calibrate as cal
+    from dropjax import progress
     from dropjax.calibrate import experiment, plots
     from dropjax.output import atomic_write
 
@@ -80,7 +95,9 @@ def run_fit(c: dict, out_dir: Path) -> dict:
     log.info("target=%s model=%s  %d drops, %d valid samples, noise %.3g m / %.3g m/s; "
              "optimizer=%s", target.name, ex.sim.model.name, obs.n_drops, obs.n_valid,
              obs.sigma_pos, obs.sigma_vel, settings.name)
-    res = cal.fit(ex.prob, ex.spec, ex.start, settings, log=log.info)
+    with progress.bar(total=settings.max_iter, desc=f"calibrate {target.name}",
+                      unit="iter") as bar:
+        res = cal.fit(ex.prob, ex.spec, ex.start, settings, log=_iterations(bar))
     log.info("%s after %d iterations (%s); loss %.8g; fit %.2f s (compile %.2f s)", res.status,
              res.iterations, res.message, res.loss, res.elapsed_s, res.compile_s)
     out, table = experiment.fit_report(ex, res, c["data"].get("kind"),
@@ -113,11 +130,9 @@ def run_fit(c: dict, out_dir: Path) -> dict:
     return out
 
 
-def run_mass_ratio(c: dict, out_dir: Path) -> dict:
-    """Target (c): K = m / (CD A) from fall rates (synthetic profiles or ASPEN QC files)."""
-    from dropjax import io
-    from dropjax.calibrate import CalibrationError, mass_ratio
-    from dropjax.simconfig import Checker, ConfigError
+def _mass_ratio_settings(c: dict):
+    """target=mass_ratio's settings, checked: `(fit keywords, data kind, data path)`."""
+    from dropjax.simconfig import Checker
 
     ck = Checker(c)
     kw = dict(density=ck.choice("target.density", ("moist", "dry"), "moist"),
@@ -130,6 +145,16 @@ def run_mass_ratio(c: dict, out_dir: Path) -> dict:
         ck.errors.append(f"data.path = {path!r}: missing; give ASPEN QC files (a file, a folder "
                          "or a glob)")
     ck.fail_if_any()
+    return kw, kind, path
+
+
+def run_mass_ratio(c: dict, out_dir: Path) -> dict:
+    """Target (c): K = m / (CD A) from fall rates (synthetic profiles or ASPEN QC files)."""
+    from dropjax import io
+    from dropjax.calibrate import CalibrationError, mass_ratio
+    from dropjax.simconfig import ConfigError
+
+    kw, kind, path = _mass_ratio_settings(c)
     rejected = []
     if kind == "synthetic":
         prof = dict(c["data"].get("profile") or {})
@@ -151,11 +176,9 @@ def run_mass_ratio(c: dict, out_dir: Path) -> dict:
     return out
 
 
-def run_drag_law(c: dict, out_dir: Path) -> dict:
-    """Target (e): the drag law of measured sondes through the replay (`dropjax.replay`),
-    per sonde type; drag_law.yaml, the closed-form check, held-out scores."""
-    from dropjax import io, replay
-    from dropjax.calibrate import CalibrationError
+def _drag_law_settings(c: dict):
+    """target=drag_law's settings, checked: `(path, model, re_ref, min_sondes_beta,
+    per_sonde, sonde_sd, FallSettings)`."""
     from dropjax.simconfig import Checker
     from dropjax.sounding import FallSettings
 
@@ -175,16 +198,31 @@ def run_drag_law(c: dict, out_dir: Path) -> dict:
                       min_samples=int(ck.number("target.fall.min_samples") or 1),
                       humidity=hum, dz=ck.number("target.fall.dz"))
     ck.fail_if_any()
+    return path, model, re_ref, n_beta, per_sonde, sonde_sd, fs
+
+
+def run_drag_law(c: dict, out_dir: Path) -> dict:
+    """Target (e): the drag law of measured sondes through the replay (`dropjax.replay`),
+    per sonde type; drag_law.yaml, the closed-form check, held-out scores."""
+    from dropjax import io, progress, replay
+    from dropjax.calibrate import CalibrationError
+
+    path, model, re_ref, n_beta, per_sonde, sonde_sd, fs = _drag_law_settings(c)
     batch = io.read_batch(path, mixed="keep")
     rejected = [dict(file=e.path, reason=e.reason, code=e.code) for e in batch.errors]
     log.info("%d sondes read (%d rejected); fitting the drag law per sonde type through the "
              "replay", len(batch.sondes), len(rejected))
-    fits, rej = replay.fit_types(
-        batch.sondes, settings=fs, model=model, re_ref=re_ref, min_sondes_beta=int(n_beta),
-        per_sonde=per_sonde, sonde_sd=sonde_sd,
-        progress=lambda typ, it, loss, s, b: log.info("  %s: iteration %d, loss %.4f m2/s2, "
-                                                       "cd_scale %.4f, beta %.4f", typ, it,
-                                                       loss, s, b))
+    def step(typ, it, loss, s, b):
+        bar.update(1)
+        bar.set_postfix_str(f"{typ}: loss {loss:.4f} m2/s2, cd_scale {s:.4f}, beta {b:.4f}",
+                            refresh=False)
+        log.info("  %s: iteration %d, loss %.4f m2/s2, cd_scale %.4f, beta %.4f", typ, it,
+                 loss, s, b)
+
+    with progress.bar(desc="drag law fit", unit="iter") as bar:
+        fits, rej = replay.fit_types(
+            batch.sondes, settings=fs, model=model, re_ref=re_ref, min_sondes_beta=int(n_beta),
+            per_sonde=per_sonde, sonde_sd=sonde_sd, progress=step)
     rejected += [dict(file=f, reason=r, code=k) for f, r, k in rej]
     if not fits:
         raise CalibrationError("target=drag_law: no sonde type with a usable fall: "
@@ -229,8 +267,7 @@ def run_sensitivity(c: dict, out_dir: Path) -> dict:
     the finite differences between inertia cases (own runs, or a dropjax-simulate sweep)."""
     from dropjax import constants as C
     from dropjax.calibrate import experiment, plots
-    from dropjax.calibrate.sensitivity import (inertia_comparison, read_sweep,
-                                               table_jacobian_summary)
+    from dropjax.calibrate.sensitivity import inertia_comparison, read_sweep, table_jacobian_summary
 
     t = c["target"]
     zg = np.arange(float(t.get("z_bottom", 20.0)), float(t.get("z_top", 580.0)) + 1e-9,
@@ -271,15 +308,39 @@ def run_sensitivity(c: dict, out_dir: Path) -> dict:
     return out
 
 
+def check_settings(cfg) -> None:
+    """Every setting checked, nothing fitted or written: the check `validate.ValidateFirst`
+    runs before Hydra creates the run folder (`ConfigError` / `CalibrationError` naming each
+    bad setting). The observations themselves (a file's contents) are checked by the run."""
+    import jax
+
+    from dropjax.calibrate import experiment
+
+    c = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+    if (c.get("sim") or {}).get("integrator", {}).get("precision", "float64") == "float64":
+        jax.config.update("jax_enable_x64", True)
+    kind = (c.get("target") or {}).get("kind")
+    if kind == "mass_ratio":
+        _mass_ratio_settings(c)
+    elif kind == "drag_law":
+        _drag_law_settings(c)
+    elif kind == "sensitivity":
+        experiment.check_sim(c["sim"])
+    else:
+        experiment.check_fit(c)
+
+
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="calibrate")
 def _main(cfg: DictConfig) -> float | None:
     """Run, and exit 2 on bad input, 3 on divergence."""
     from hydra.core.hydra_config import HydraConfig
 
+    from dropjax import progress
     from dropjax.calibrate import CalibrationError
 
     try:
-        summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        with progress.redirect_logging():  # log lines above the progress bars
+            summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
     except (CalibrationError, ValueError) as err:  # ConfigError and ObservationError too
         log.error("%s", err)
         print(f"dropjax-calibrate: {err}", file=sys.stderr)

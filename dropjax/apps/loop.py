@@ -90,6 +90,12 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
     return st
 
 
+def check_settings(cfg) -> None:
+    """Every setting checked, nothing read or written: the check `validate.ValidateFirst`
+    runs before Hydra creates the run folder (`ConfigError` naming each bad setting)."""
+    settings_from_config(cfg)
+
+
 def _source(x):
     if x is None:
         return None
@@ -130,11 +136,13 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
+    from dropjax import progress
     from dropjax.simconfig import ConfigError
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        report = run(cfg, out_dir)
+        with progress.redirect_logging():  # log lines above the progress bars
+            report = run(cfg, out_dir)
     except ConfigError as err:
         log.error("%s", err)
         print(f"dropjax-loop: {err}", file=sys.stderr)

@@ -91,6 +91,12 @@ def settings(cfg) -> dict:
             "margin": margin, "dtype": prec, "sonde_params": sp}
 
 
+def check_settings(cfg) -> None:
+    """Every setting checked, nothing read or written: the check `validate.ValidateFirst`
+    runs before Hydra creates the run folder (`ConfigError` naming each bad setting)."""
+    settings(cfg)
+
+
 def _law_name(cfg) -> str:
     k = cfg.drag_law.kind
     return f"fitted ({cfg.drag_law.file})" if k == "fitted" else str(k)
@@ -99,20 +105,30 @@ def _law_name(cfg) -> str:
 def run(cfg: DictConfig, out_dir: Path) -> dict:
     """Validate, read, fly, compare, write. Raises ConfigError for bad settings or a batch
     with no flyable sonde."""
+    from dropjax import progress
+    from dropjax.simconfig import check_writable
+
+    st = settings(cfg)
+    check_writable(out_dir, str(cfg.output.json))
+    n_stages = 5 + bool(cfg.baseline == "aspen" and cfg.drag_law.kind != "aspen")
+    with progress.Stages(n_stages, desc="dropjax-replay") as stages:
+        return _run(cfg, out_dir, st, stages)
+
+
+def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
     import jax
 
     from dropjax import fall, io
     from dropjax.output import write_atomic, write_json_atomic
     from dropjax.replay import build_batch, compare, fly
     from dropjax.replay import output as rout
-    from dropjax.simconfig import ConfigError, check_writable
+    from dropjax.simconfig import ConfigError
     from dropjax.sounding import SoundingError
 
-    st = settings(cfg)
-    check_writable(out_dir, str(cfg.output.json))
     timing = {}
     t0 = time.perf_counter()
-    batch_read = io.read_batch(_source(cfg.data), kind=str(cfg.kind), mixed="keep")
+    with stages("read"):
+        batch_read = io.read_batch(_source(cfg.data), kind=str(cfg.kind), mixed="keep")
     rejected = [(e.path, e.reason, e.code) for e in batch_read.errors]
     if st["sonde_params"] is not None:
         io.apply_sonde_params(batch_read.sondes, st["sonde_params"])
@@ -128,19 +144,23 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     log.info("%d sondes to replay (%d files rejected), %d saved samples each, model=%s, "
              "drag law %s", batch.n, len(rejected), batch.n_save, st["model"], _law_name(cfg))
     t1 = time.perf_counter()
-    traj = jax.block_until_ready(fly(batch, st["law"]))
+    with stages("compile and fly"):
+        traj = jax.block_until_ready(fly(batch, st["law"]))
     timing["compile_and_replay_s"] = round(time.perf_counter() - t1, 3)
     t1 = time.perf_counter()
-    traj = jax.block_until_ready(fly(batch, st["law"]))
+    with stages("fly"):
+        traj = jax.block_until_ready(fly(batch, st["law"]))
     timing["replay_s"] = round(time.perf_counter() - t1, 3)
-    result = compare(batch, traj)
+    with stages("compare"):
+        result = compare(batch, traj)
     meta = {"drag_law": _law_name(cfg), "model": st["model"], "density": st["fall"].humidity,
             "n_sondes": batch.n}
     if isinstance(st["law"], fall.DragLawFile):
         meta["drag_law_laws"] = str(st["law"].laws)
     base = None
     if cfg.baseline == "aspen" and cfg.drag_law.kind != "aspen":
-        b = compare(batch, fly(batch, fall.DragLaw.paper()))
+        with stages("baseline (ASPEN's law)"):
+            b = compare(batch, fly(batch, fall.DragLaw.paper()))
         base = {"drag_law": "aspen", "summary": b["summary"], "bands": b["bands"],
                 "series": b["series"]}
     s = result["summary"]
@@ -150,13 +170,14 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         b = base["summary"]
         log.info("  (ASPEN's law: vz RMS %.3f m/s, mean %+.3f, fall time %.2f %%)",
                  b["vz_rms_ms"], b["vz_mean_residual_ms"], b["fall_time_abs_err_pct_median"])
-    write_atomic(rout.replay_dataset(batch, result, meta), out_dir / cfg.output.netcdf)
-    figs = []
-    if cfg.figures:
-        try:
-            figs = rout.figures(result, out_dir, _law_name(cfg), base)
-        except Exception as err:  # a figure must not cost the report
-            log.warning("figures failed: %s", err)
+    with stages("write"):
+        write_atomic(rout.replay_dataset(batch, result, meta), out_dir / cfg.output.netcdf)
+        figs = []
+        if cfg.figures:
+            try:
+                figs = rout.figures(result, out_dir, _law_name(cfg), base)
+            except Exception as err:  # a figure must not cost the report
+                log.warning("figures failed: %s", err)
     timing["total_s"] = round(time.perf_counter() - t0, 3)
     if base:
         base = {k: v for k, v in base.items() if k != "series"}
@@ -175,8 +196,11 @@ def _main(cfg: DictConfig) -> float:
     from dropjax.simconfig import ConfigError
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    from dropjax import progress
+
     try:
-        rep = run(cfg, out_dir)
+        with progress.redirect_logging():  # log lines above the progress bars
+            rep = run(cfg, out_dir)
     except ConfigError as err:
         log.error("%s", err)
         print(f"dropjax-replay: {err}", file=sys.stderr)

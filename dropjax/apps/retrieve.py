@@ -68,6 +68,12 @@ def settings(cfg):
     return st, law, sp
 
 
+def check_settings(cfg) -> None:
+    """Every setting checked, nothing read or written: the check `validate.ValidateFirst`
+    runs before Hydra creates the run folder (`ConfigError` naming each bad setting)."""
+    settings(cfg)
+
+
 def _law_of(law, sonde_type):
     from dropjax import fall
 
@@ -140,10 +146,12 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
+    from dropjax import progress
     from dropjax.simconfig import ConfigError
 
     try:
-        run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        with progress.redirect_logging():  # log lines above the progress bars
+            run(cfg, Path(HydraConfig.get().runtime.output_dir))
     except ConfigError as err:
         log.error("%s", err)
         print(f"dropjax-retrieve: {err}", file=sys.stderr)

@@ -30,15 +30,28 @@ DERIVATIVES = {"simulated": "true", "fd": "fd", "spline": "spline"}
 
 
 class _Timer(dict):
+    """Seconds per stage (`with timing("field_s"): ...`), each stage a step of the run's
+    progress bar (`dropjax.progress.Stages`, when given)."""
+
+    def __init__(self, stages=None):
+        super().__init__()
+        self.stages = stages
+
     def __call__(self, name):
         timer = self
 
         class _T:
             def __enter__(self):
+                self.step = None
+                if timer.stages is not None:
+                    self.step = timer.stages(name.removesuffix("_s"))
+                    self.step.__enter__()
                 self.t0 = time.perf_counter()
 
             def __exit__(self, *exc):
                 timer[name] = round(timer.get(name, 0.0) + time.perf_counter() - self.t0, 4)
+                if self.step is not None:
+                    self.step.__exit__(*exc)
 
         return _T()
 
@@ -83,8 +96,7 @@ def check_pipeline_options(cfg) -> None:
 def _integrate(sim, timing, tag=""):
     import jax
 
-    from dropjax.integrate import (release_is_per_drop, simulate_ensemble,
-                                   simulate_ensemble_per_drop)
+    from dropjax.integrate import release_is_per_drop, simulate_ensemble, simulate_ensemble_per_drop
 
     # one tilt per drop (release.alpha0_spread_deg) needs the per-drop release
     fn = simulate_ensemble_per_drop if release_is_per_drop(sim.release) else simulate_ensemble
@@ -118,27 +130,27 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 
     if cfg.integrator.precision == "float64":
         jax.config.update("jax_enable_x64", True)
-    from dropjax.output import atomic_write, trajectory_dataset, write_atomic
-    from dropjax.simconfig import ConfigError, build_simulation, check_writable
+    from dropjax import progress
+    from dropjax.simconfig import check_writable
 
-    timing = _Timer()
     check_writable(out_dir)
     gridded = cfg.wind.kind == "gridded"
-    fcfg = None
-    if gridded:
-        check_pipeline_options(cfg)
-        from hydra.utils import instantiate
-
-        try:
-            fcfg = instantiate(cfg.field, _convert_="all")
-        except Exception as err:  # FieldConfig validation: name the setting and value
-            cause = err.__cause__ or err
-            raise ConfigError(f"field: {cause}") from None
-    # validate the simulation settings before generating anything (a probe grid of the
-    # field's extent stands in for the field itself)
-    probe = _probe_grid(fcfg) if gridded else None
-    build_simulation(cfg, gridded_wind=probe)
+    fcfg = check_settings(cfg)
     check_writable(out_dir, "summary.json")  # valid: a stale summary of an earlier run goes
+    # the stages of the progress bar: field, compile, integrate, write, retrieve, composite,
+    # write, figures; compile and integrate again with compare_models
+    n_stages = 3 + (4 + bool(cfg.figures) if gridded else 0) + 2 * bool(cfg.compare_models)
+    with progress.Stages(n_stages, desc="dropjax-simulate") as stages:
+        return _run(cfg, out_dir, _Timer(stages), fcfg)
+
+
+def _run(cfg, out_dir: Path, timing: _Timer, fcfg) -> dict:
+    import jax
+
+    from dropjax.output import atomic_write, trajectory_dataset, write_atomic
+    from dropjax.simconfig import build_simulation
+
+    gridded = fcfg is not None
 
     field_ds = grid = None
     if gridded:
@@ -161,10 +173,12 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         log.warning("%d of %d sondes had not landed after ensemble.duration = %s s",
                     not_landed, n, cfg.ensemble.duration)
     with timing("write_s"):
-        ds = trajectory_dataset(traj, sim.model.state_names, sim.release_times, sim.meta)
+        ds = trajectory_dataset(traj, sim.model.state_names, sim.release_times, sim.meta,
+                                config=OmegaConf.to_container(cfg, resolve=True))
         write_atomic(ds, out_dir / cfg.output.trajectories)
     summary = dict(n_drops=n, model=sim.meta["model"], inertia=sim.meta["inertia_case"],
-                   inertia_kg_m2=sim.meta["inertia_kg_m2"], not_landed=not_landed)
+                   inertia_kg_m2=sim.meta["inertia_kg_m2"], mass_kg=sim.meta["mass_kg"],
+                   not_landed=not_landed)
     if gridded:
         summary.update(_experiment(cfg, sim, traj, field_ds, out_dir, timing))
     summary["timing_s"] = dict(timing)
@@ -174,14 +188,34 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     return summary
 
 
-def _probe_grid(fcfg):
-    import jax.numpy as jnp
+def check_settings(cfg):
+    """Every setting of a run checked before any work (`ConfigError` naming each bad one):
+    the retrieval options, the field's settings and the simulation's (a probe grid of the
+    field's extent stands in for the field). Also the Hydra callback's check
+    (`validate.ValidateFirst`), before the run directory exists.
 
-    from dropjax.wind import GriddedWind
+    **Returns:** the `FieldConfig` of a turbulent-field run, or None.
+    """
+    logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
+    import jax
 
-    return GriddedWind(uvw=jnp.zeros((fcfg.nt, 2, 3), jnp.float32),
-                       t0=jnp.asarray(0.0), dt=jnp.asarray(fcfg.dt), z0=jnp.asarray(fcfg.dz),
-                       dz=jnp.asarray(fcfg.dz * (fcfg.nz - 1)))
+    from dropjax.simconfig import ConfigError, build_simulation
+    from dropjax.validate import probe_grid
+
+    if cfg.integrator.precision == "float64":
+        jax.config.update("jax_enable_x64", True)
+    fcfg = None
+    if cfg.wind.kind == "gridded":
+        check_pipeline_options(cfg)
+        from hydra.utils import instantiate
+
+        try:
+            fcfg = instantiate(cfg.field, _convert_="all")
+        except Exception as err:  # FieldConfig validation: name the setting and value
+            cause = err.__cause__ or err
+            raise ConfigError(f"field: {cause}") from None
+    build_simulation(cfg, gridded_wind=probe_grid(fcfg) if fcfg is not None else None)
+    return fcfg
 
 
 def _experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
@@ -201,7 +235,9 @@ def _experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
     with timing("composite_s"):
         truth = comp.field_truth(bins, field_ds.height.values, field_ds.u.values, field_ds.w.values)
         scores, prof = pipeline.evaluate(r, truth, bins, cfg.retrieval.method, hder)
-        u_on_bins = pipeline.profiles_on_bins(r, bins, "vx")
+        on_bins = {"vx": pipeline.profiles_on_bins(r, bins, "vx"),
+                   "u": pipeline.profiles_on_bins(r, bins, f"u_{cfg.retrieval.method}")}
+        u_on_bins = on_bins["vx"]
     out = dict(scores)
     if cfg.compare_models:
         other = "point" if sim.model.name == "alternative" else "alternative"
@@ -213,24 +249,24 @@ def _experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
         out["max_model_difference_ms"] = float(np.nanmax(per_drop))
         out["model_difference_median_of_drop_max_ms"] = float(np.nanmedian(per_drop))
     with timing("write_s"):
-        _write_profiles(out_dir / "profiles.nc", bins, prof, r, u_on_bins, cfg, sim)
+        _write_profiles(out_dir / "profiles.nc", bins, prof, r, on_bins, cfg, sim)
     if cfg.figures:
         with timing("figures_s"):
             _figures(out_dir, bins, prof, r, sim.meta["model"])
     return out
 
 
-def _write_profiles(path, bins, prof, r, u_on_bins, cfg, sim):
+def _write_profiles(path, bins, prof, r, on_bins, cfg, sim):
+    """profiles.nc: the composited statistics on the height bins (truth, every retrieval,
+    errors; CF attributes from `cf.profile_attrs`) and the chosen retrievals per sonde
+    (dims trajectory, obs as in trajectories.nc)."""
     import numpy as np
     import xarray as xr
 
-    from dropjax.output import write_atomic
+    from dropjax import cf
+    from dropjax.output import TRAJECTORY_DIMS, history, write_atomic
 
-    data = {}
-    for k, v in prof.items():
-        units = ("1" if k.startswith(("ti", "truth_ti", "sampled_ti")) else
-                 "m2 s-2" if "flux" in k else "1" if k == "count" else "m s-1")
-        data[k] = (("height",), np.asarray(v, float), {"units": units})
+    data = {k: (("height",), np.asarray(v, float), cf.profile_attrs(k)) for k, v in prof.items()}
     m, vm = cfg.retrieval.method, cfg.vertical
     wkey = ("eq19" if vm.method == "eq19" else "conventional")
     if vm.method == "eq19":
@@ -238,19 +274,47 @@ def _write_profiles(path, bins, prof, r, u_on_bins, cfg, sim):
                  + ("_const_cd" if vm.cd == "const" else ""))
     elif vm.derivatives == "fd":
         wkey = "conventional_fd"
+    if f"w_{wkey}" not in r:
+        wkey = "conventional"
     ok = r["valid"]
-    per = {"u": (r[f"u_{m}"], "eastward_wind"), "v": (r[f"v_{m}"], "northward_wind"),
-           "w": (r.get(f"w_{wkey}", r["w_conventional"]), "upward_air_velocity"),
-           "z": (r["z"], "height")}
-    for k, (v, std) in per.items():
-        data[k] = (("drop", "time"), np.where(ok, v, np.nan),
-                   {"units": "m" if k == "z" else "m s-1", "standard_name": std})
-    data["vx_on_bins"] = (("drop", "height"), u_on_bins,
-                          {"units": "m s-1", "long_name": "sonde eastward velocity at bin centres"})
-    ds = xr.Dataset(data, coords={"height": ("height", bins.centres, {"units": "m"}),
-                                  "time": ("time", r["t"][0], {"units": "s"})})
-    ds.attrs = {"Conventions": "CF-1.8", "retrieval": m, "vertical": wkey,
-                "model": sim.meta["model"], "inertia": sim.meta["inertia_case"]}
+    hder = f"; x', x'' {cfg.retrieval.derivatives}"
+    per = {"u": (r[f"u_{m}"], f"eastward wind retrieved by {m}", cf.HORIZONTAL_METHODS[m] + hder),
+           "v": (r[f"v_{m}"], f"northward wind retrieved by {m}",
+                 cf.HORIZONTAL_METHODS[m] + hder),
+           "w": (r[f"w_{wkey}"], f"upward air velocity retrieved by {wkey}",
+                 cf.VERTICAL_VARIANTS[wkey])}
+    for k, (v, long, comment) in per.items():
+        data[k] = (TRAJECTORY_DIMS, np.where(ok, v, np.nan),
+                   {"units": "m s-1", "long_name": long, "comment": comment + " (no "
+                    "standard_name: a retrieval; the true wind is in trajectories.nc)"})
+    data["vx_on_bins"] = (("trajectory", "height"), on_bins["vx"],
+                          {"units": "m s-1", "long_name": "eastward velocity of the sonde "
+                           "(x', not a wind), interpolated to the bin centres"})
+    data["u_on_bins"] = (("trajectory", "height"), on_bins["u"],
+                         {"units": "m s-1", "long_name": f"eastward wind retrieved by {m}, "
+                          "interpolated to the bin centres", "comment": cf.HORIZONTAL_METHODS[m]})
+    coords = {
+        "height": ("height", bins.centres, {"standard_name": "height", "units": "m",
+                                            "positive": "up", "axis": "Z",
+                                            "long_name": "height of the bin centre"}),
+        "trajectory": ("trajectory", np.arange(ok.shape[0], dtype=np.int32),
+                       {"long_name": "drop index (as in trajectories.nc)"}),
+        "time_since_release": ("obs", r["t"][0], {"units": "s",
+                                                  "long_name": "time since the sonde's release"}),
+        "z": (TRAJECTORY_DIMS, np.where(ok, r["z"], np.nan),
+              {"standard_name": "height", "units": "m", "positive": "up",
+               "long_name": "height of the sonde sample"}),
+    }
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs = {"Conventions": "CF-1.8", "source": "dropjax-simulate",
+                "history": history("dropjax-simulate"),
+                "title": "dropjax composited wind profiles: truth, retrievals, errors",
+                "comment": "statistics over the ensemble in height bins of "
+                           f"{float(cfg.composite.width):g} m; standard names only on the "
+                           "truth, retrievals are described by long_name and comment",
+                "retrieval": m, "vertical": wkey, "model": sim.meta["model"],
+                "inertia": sim.meta["inertia_case"],
+                "inertia_kg_m2": float(sim.meta["inertia_kg_m2"])}
     write_atomic(ds, path)
 
 
@@ -277,8 +341,11 @@ def _main(cfg: DictConfig) -> float:
     from dropjax.simconfig import ConfigError
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    from dropjax import progress
+
     try:
-        summary = run(cfg, out_dir)
+        with progress.redirect_logging():  # log lines above the progress bars
+            summary = run(cfg, out_dir)
     except ConfigError as err:
         log.error("%s", err)
         print(f"dropjax-simulate: {err}", file=sys.stderr)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..output import TRAJECTORY_DIMS, trajectories_layout
 from ..simconfig import Checker, ConfigError, build_simulation
 from .objective import Problem, Spec, build_problem
 from .observations import Observations, observations_from_dataset, synthetic_observations
@@ -58,12 +59,9 @@ def build_experiment(sim_cfg: dict, n_drops=None, t_first=None, t_last=None, dur
     return sim
 
 
-def turbulent_field(cfg: dict):
-    """The turbulent field of a `field` node (dropjax-simulate's `wind=field` experiment),
-    from the field cache (`cache_dir`, default `windfield.default_cache_dir()`; generated
-    there on a miss), as a `GriddedWind`."""
-    from ..wind import gridded_from_dataset
-    from ..windfield import FieldConfig, default_cache_dir, load_or_generate
+def _field_config(cfg: dict):
+    """The validated `FieldConfig` of the `field` node of a sim config."""
+    from ..windfield import FieldConfig
 
     node = dict(cfg.get("field") or {})
     if not node:
@@ -71,9 +69,68 @@ def turbulent_field(cfg: dict):
                           "settings of dropjax-simulate's config)")
     node.pop("_target_", None)
     try:
-        fcfg = FieldConfig(**node)
+        return FieldConfig(**node)
     except Exception as err:  # FieldConfig validation names the setting
         raise ConfigError(f"field: {err}") from None
+
+
+def check_sim(sim_cfg: dict) -> None:
+    """The settings of the `sim` experiment checked (`simconfig.build_simulation`) without
+    generating a turbulent field (a probe grid of its extent stands in)."""
+    from ..validate import probe_grid
+
+    cfg = copy.deepcopy(sim_cfg)
+    probe = None
+    if (cfg.get("wind") or {}).get("kind") in ("gridded", "field"):
+        probe = probe_grid(_field_config(cfg))
+        cfg["wind"] = {"kind": "gridded"}
+    build_simulation(cfg, gridded_wind=probe)
+
+
+def check_fit(c: dict) -> None:
+    """The settings of a scalar or table fit checked before any work (the run-folder check
+    of `dropjax-calibrate`): target, optimizer, model, data and, for synthetic data, the
+    experiment; a file's contents are checked when it is read."""
+    target = target_from_config(c)
+    optimizer_settings(c)
+    model = (c["sim"].get("model") or {}).get("name")
+    if target.model != model:
+        raise ConfigError(f"target.kind = {target.name!r} calibrates the {target.model} model, "
+                          f"but sim.model.name = {model!r}")
+    ck = Checker(c)
+    kind = ck.choice("data.kind", ("synthetic", "files"))
+    ck.number("data.sigma_pos", 1.0)
+    ck.number("data.sigma_vel", 0.2)
+    if kind == "files":
+        ck.choice("data.experiment", ("file", "config"), "file")
+        stride = c["data"].get("sample_stride", 1)
+        if not (isinstance(stride, int) and not isinstance(stride, bool) and stride >= 1):
+            ck.errors.append(f"data.sample_stride = {stride!r}: must be a whole number >= 1")
+        path = c["data"].get("path")
+        if not path or path == "???":
+            ck.errors.append("data.path: missing; give a trajectories.nc file")
+        elif not Path(str(path)).is_file():
+            ck.errors.append(f"data.path = {str(path)!r}: no such file")
+    elif kind == "synthetic":
+        if c["target"].get("truth") is None:
+            ck.errors.append(f"target.truth = null: synthetic data need a true "
+                             f"{'CD' if target.name == 'scalar' else 'table'}")
+        elif target.name == "scalar":
+            ck.number("target.truth")
+        check_sim(c["sim"])
+    ck.fail_if_any()
+    if target.name == "scalar":
+        start_values(c, target, None, None)
+
+
+def turbulent_field(cfg: dict):
+    """The turbulent field of a `field` node (dropjax-simulate's `wind=field` experiment),
+    from the field cache (`cache_dir`, default `windfield.default_cache_dir()`; generated
+    there on a miss), as a `GriddedWind`."""
+    from ..wind import gridded_from_dataset
+    from ..windfield import default_cache_dir, load_or_generate
+
+    fcfg = _field_config(cfg)
     ds = load_or_generate(fcfg, Path(cfg.get("cache_dir") or default_cache_dir()))
     return gridded_from_dataset(ds, dtype=cfg.get("integrator", {}).get("precision", "float64"))
 
@@ -166,18 +223,63 @@ def observations(c: dict, target):
     if not (isinstance(stride, int) and not isinstance(stride, bool) and stride >= 1):
         ck.errors.append(f"data.sample_stride = {stride!r}: must be a whole number >= 1")
         ck.fail_if_any()
-    ds = _read_trajectories(c["data"].get("path"))
+    source = ck.choice("data.experiment", ("file", "config"), "file")
+    ck.fail_if_any()
+    path = c["data"].get("path")
+    ds = trajectories_layout(_read_trajectories(path))
     obs = observations_from_dataset(ds, sp, sv, sample_stride=stride)
     rt = obs.release_times
-    sim_cfg = copy.deepcopy(c["sim"])
+    sim_cfg = (experiment_from_file(ds, path, c["sim"]) if source == "file"
+               else copy.deepcopy(c["sim"]))
     sim_cfg.setdefault("integrator", {})["save_dt"] = float(obs.t[1] - obs.t[0])
     alpha0 = None
     if "alpha" in ds.variables and target.name == "table":
-        alpha0 = np.radians(np.asarray(ds["alpha"].values, float)[:, 0])
+        alpha0 = np.radians(np.asarray(ds["alpha"].transpose(*TRAJECTORY_DIMS).values,
+                                       float)[:, 0])
     sim = build_experiment(sim_cfg, n_drops=int(rt.size), t_first=float(rt.min()),
                            t_last=float(rt.max()), duration=float(obs.t[-1]), alpha0=alpha0)
     sim = dataclasses.replace(sim, release_times=sim.release_times * 0 + rt)
     return sim, obs, None, None
+
+
+#: The attributes of trajectories.nc the simulation of its experiment needs (data.experiment
+#: = file): the resolved config, and the release as it was flown (a null vz_offset in the
+#: config means "the terminal speed of the simulated CD", which the fit does not know).
+FILE_ATTRIBUTES = ("dropjax_config", "release_z_m", "vz_offset_ms")
+
+
+def experiment_from_file(ds, path, sim_cfg: dict) -> dict:
+    """The `sim` config of the experiment a `trajectories.nc` was simulated in: its
+    `dropjax_config` attribute (dropjax-simulate's resolved config), with the release as
+    flown (`release_z_m`, `vz_offset_ms`) and the model node of `sim_cfg` (the model being
+    calibrated; its CD is the fitted value). Raises `ConfigError` naming the file and the
+    attribute that is missing or unreadable."""
+    import json
+
+    missing = [a for a in FILE_ATTRIBUTES if a not in ds.attrs]
+    if missing:
+        raise ConfigError(
+            f"data.path = {str(path)!r}: attribute(s) {missing} missing; the fit needs the "
+            "experiment the file was simulated in (written by dropjax-simulate). For a file "
+            "from elsewhere, give the experiment under sim (wind, release.z, release.vz_offset, "
+            "sonde, ...) and set data.experiment=config")
+    try:
+        cfg = json.loads(str(ds.attrs["dropjax_config"]))
+        z, vz = float(ds.attrs["release_z_m"]), float(ds.attrs["vz_offset_ms"])
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"data.path = {str(path)!r}: attribute dropjax_config, release_z_m "
+                          f"or vz_offset_ms unreadable ({err})") from None
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"data.path = {str(path)!r}: attribute dropjax_config is not a "
+                          "config mapping")
+    for key in ("hydra", "output", "figures", "compare_models"):
+        cfg.pop(key, None)
+    if (cfg.get("wind") or {}).get("kind") == "sounding":
+        cfg["wind"]["release_from_file"] = False  # the release below is the one flown
+    cfg["model"] = copy.deepcopy((sim_cfg or {}).get("model") or cfg.get("model") or {})
+    rel = cfg.setdefault("release", {})
+    rel.update(z=z, vz_offset=vz)
+    return cfg
 
 
 def _read_trajectories(path):

@@ -159,8 +159,9 @@ _UNITS = {"m": {"m", "meter", "meters", "metre", "metres"},
 def observations_from_dataset(ds, sigma_pos: float = 1.0, sigma_vel: float = 0.2,
                               sample_stride: int = 1) -> Observations:
     """Observations from an xarray Dataset in the layout of `dropjax-simulate`'s
-    `trajectories.nc` (dims `(drop, time)`, variables x y z vx vy vz, coordinate
-    `release_time`, optional `landing_time`).
+    `trajectories.nc` (CF trajectories: dims `(trajectory, obs)`, variables x y z vx vy vz,
+    `time_since_release(obs)`, `release_time(trajectory)`, optional `landing_time`; a file
+    of the older layout with dims `(drop, time)` is read too, `output.trajectories_layout`).
 
     Samples after landing are NaN in that file; the valid samples of a drop are
     those before `landing_time` (or, without it, before the trailing block of
@@ -173,29 +174,36 @@ def observations_from_dataset(ds, sigma_pos: float = 1.0, sigma_vel: float = 0.2
 
     **Returns:** `Observations`.
     """
+    from ..output import TRAJECTORY_DIMS, trajectories_layout
+
     if isinstance(sample_stride, bool) or not isinstance(sample_stride, int) or sample_stride < 1:
         raise ObservationError(f"data.sample_stride = {sample_stride!r}: must be a whole number "
                                ">= 1 (every k-th sample is kept)")
+    ds = trajectories_layout(ds)
     need = ("x", "y", "z", "vx", "vy", "vz")
     missing = [v for v in need if v not in ds.variables]
     if missing:
         raise ObservationError(f"observations: variables {missing} missing; need {list(need)} on "
-                               "(drop, time)")
+                               f"{TRAJECTORY_DIMS}")
     for v in need:
-        if tuple(ds[v].dims) != ("drop", "time"):
+        if tuple(ds[v].dims) != TRAJECTORY_DIMS:
             raise ObservationError(f"observations: {v} has dims {tuple(ds[v].dims)}, expected "
-                                   "('drop', 'time')")
+                                   f"{TRAJECTORY_DIMS}")
         want = "m" if v in ("x", "y", "z") else "m s-1"
         units = str(ds[v].attrs.get("units", "")).strip()
         if units not in _UNITS[want]:
             raise ObservationError(f"observations: {v} has units {units!r}; expected {want!r}")
-    tu = str(ds["time"].attrs.get("units", "s")).strip()
+    if "time_since_release" not in ds.variables:
+        raise ObservationError("observations: variable time_since_release (obs) is missing "
+                               "(the sample times since each sonde's release, s)")
+    tu = str(ds["time_since_release"].attrs.get("units", "s")).strip()
     if tu not in _UNITS["s"]:
-        raise ObservationError(f"observations: time has units {tu!r}; expected 's' since release")
+        raise ObservationError(f"observations: time_since_release has units {tu!r}; expected "
+                               "'s'")
     if "release_time" not in ds.variables:
-        raise ObservationError("observations: coordinate release_time (drop) is missing")
-    t = np.asarray(ds["time"].values, float)[::sample_stride]
-    cols = [ds[v].transpose("drop", "time").values for v in need]
+        raise ObservationError("observations: variable release_time (trajectory) is missing")
+    t = np.asarray(ds["time_since_release"].values, float)[::sample_stride]
+    cols = [ds[v].transpose(*TRAJECTORY_DIMS).values for v in need]
     pos = np.stack(cols[:3], -1)[:, ::sample_stride]
     vel = np.stack(cols[3:], -1)[:, ::sample_stride]
     finite = np.isfinite(pos).all(-1) & np.isfinite(vel).all(-1)
@@ -207,9 +215,8 @@ def observations_from_dataset(ds, sigma_pos: float = 1.0, sigma_vel: float = 0.2
     else:
         last = np.array([np.flatnonzero(f)[-1] if f.any() else -1 for f in finite])
         valid = np.arange(t.size)[None, :] <= last[:, None]
-    return make_observations(t, pos, vel, ds["release_time"].values, valid=valid,
-                             sigma_pos=sigma_pos, sigma_vel=sigma_vel)
-
+    return make_observations(t, pos, vel, np.asarray(ds["release_time"].values, float),
+                             valid=valid, sigma_pos=sigma_pos, sigma_vel=sigma_vel)
 
 
 def synthetic_observations(sim, params_true, sigma_pos: float, sigma_vel: float, seed: int = 0,

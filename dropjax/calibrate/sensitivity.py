@@ -92,6 +92,7 @@ def read_sweep(folder: Path, zg, quantity):
     import xarray as xr
     from omegaconf import OmegaConf
 
+    from ..output import trajectories_layout
     from ..simconfig import ConfigError
 
     runs = sorted(p.parent for p in folder.glob("*/trajectories.nc"))
@@ -100,6 +101,7 @@ def read_sweep(folder: Path, zg, quantity):
     profiles, cfg = {}, None
     for r in runs:
         with xr.open_dataset(r / "trajectories.nc") as ds:
+            ds = trajectories_layout(ds)  # (trajectory, obs); a file with `drop` too
             case = str(ds.attrs.get("inertia_case"))
             z = ds["z"].values
             if quantity in ds:

@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 
+from .. import progress
 from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
 from .effects import EFFECTS, Model, predict
 from .features import FallSamples
@@ -139,11 +140,11 @@ def _setup(S: FallSamples, H: FallSamples | None, settings: LoopSettings):
     return baseline, folds, counts
 
 
-def _candidates(settings, current, cur_cv, folds, counts):
+def _candidates(settings, current, cur_cv, folds, counts, step=0):
     """Cross-validate every candidate added to ``current``: ``(entries, cv by name)``."""
     crit = settings.criterion
     entries, cands = [], {}
-    for name in settings.candidates:
+    for name in progress.track(settings.candidates, desc=f"loop step {step}", unit="effect"):
         ok, why = EFFECTS[name].applicable(current)
         if not ok:
             entries.append(_candidate_entry(name, current, cur_cv, None, crit, why, counts))
@@ -175,7 +176,9 @@ def _step_record(step, chosen, entries, current, new, cur_cv, new_cv, S, crit, h
                       "score_gain_se": e_ch["score_gain_se"], "z_score": e_ch["z_score"],
                       "cv_mse_before": cur_cv.mse, "cv_mse_after": new_cv.mse,
                       "cv_nll_before": cur_cv.mean_nll, "cv_nll_after": new_cv.mean_nll,
-                      "nll_gain": e_ch["nll_gain"], "z": crit.z},
+                      "nll_gain": e_ch["nll_gain"], "z": crit.z,
+                      **({"variance_test": e_ch["variance_test"]}
+                         if "variance_test" in e_ch else {})},
         "rms_fit_before_ms": rms_finite(S.meas - predict(current, S)),
         "rms_fit_after_ms": rms_finite(S.meas - predict(new, S)),
         "rms_cv_before_ms": cur_cv.rms, "rms_cv_after_ms": new_cv.rms,
@@ -243,7 +246,7 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
         return eval_rms(model, H) if eval_name == "holdout" else cv.rms
 
     for step in range(1, crit.max_steps + 1):
-        entries, cands = _candidates(settings, current, cur_cv, folds, counts)
+        entries, cands = _candidates(settings, current, cur_cv, folds, counts, step)
         chosen = _choose(entries, cands, crit)
         log(_step_line(step, cur_cv, entries))
         if chosen is None:

@@ -17,8 +17,6 @@ definiteness between chunks.
 from __future__ import annotations
 
 import math
-import sys
-import time
 from functools import partial
 from typing import NamedTuple
 
@@ -57,24 +55,17 @@ class NotPositiveDefiniteError(ValueError):
 
 
 class _Progress:
-    """A one-line progress display on stderr, shown once a run has lasted `after` seconds."""
+    """Frequencies done so far on a `dropjax.progress` bar (absolute counts in, steps out)."""
 
-    def __init__(self, label: str, total: int, enabled: bool, after: float = 2.0):
-        self.label, self.total, self.enabled, self.after = label, total, enabled, after
-        self.t0, self.last, self.shown = time.perf_counter(), -1.0, False
+    def __init__(self, label: str, total: int, enabled: bool):
+        from .. import progress
+
+        self.bar = progress.bar(total=total, desc=label, unit="freq", disable=not enabled)
 
     def update(self, done: int):
-        if not self.enabled:
-            return
-        now = time.perf_counter() - self.t0
-        if now < self.after or (now - self.last < 1.0 and done < self.total):
-            return
-        self.last, self.shown = now, True
-        left = now * (self.total - done) / max(done, 1)
-        end = "\n" if done >= self.total else ""
-        sys.stderr.write(f"\r{self.label}: {100 * done / self.total:5.1f} % of {self.total} "
-                         f"frequencies, {now:6.1f} s elapsed, ~{left:5.1f} s left{end}")
-        sys.stderr.flush()
+        self.bar.update(max(0, min(done, self.bar.total) - self.bar.n))
+        if done >= self.bar.total:
+            self.bar.close()
 
 
 def _is_tracer(x) -> bool:
@@ -196,6 +187,7 @@ def synthesize(key, params: SpectralParams, grid: Grid, method: str = "pod", *, 
                    "within psd_tol); use method='pod' or raise anchor_every / anchor_dlogf")
         c_v, c_uw = _write(c_v, c_uw, x_v, x_uw, first - 1)
         bar.update(min(kmax, first + groups * anchor_every - 1))
+    bar.update(kmax)  # done (closes the bar)
     x, g_v, g_uw = _finish(c_v, c_uw, params, prof, z, df, nt=grid.nt, kmax=kmax,
                            match=match_power)
     if match_power and not traced:
