@@ -64,7 +64,7 @@ class FieldConfig:
     - `lapack_threads`: OpenBLAS threads during the synthesis (restored after; `None` leaves
       them alone). One thread is much faster for these small matrices on a busy machine
       (see `threads.py`).
-    - `progress`: print progress to stderr when generation takes more than 2 s.
+    - `progress`: a `dropjax.progress` bar (tqdm, on a terminal only) when generation takes more than 1 s.
     """
 
     nz: int = 120
