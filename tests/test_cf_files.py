@@ -111,10 +111,8 @@ def test_cf_checker_finds_no_error(files, kind, tmp_path):
 #: What the checker still finds, with the reason (owners: dropjax/windfield, dropjax/replay):
 #: their `time` counts seconds from the field's start or the first free-fall sample with
 #: units "s"; CF wants "seconds since <date>" on a coordinate called time (the readers of
-#: the cache and replay.nc would have to decode it). The field cache is written by its own
-#: writer (dropjax/windfield/cache.py), not `output.write_atomic`: fill values on its
-#: coordinates and no history line.
-KNOWN = {"field": ("'time'", "time units", "since", "_FillValue", "history"),
+#: the cache and replay.nc would have to decode it).
+KNOWN = {"field": ("'time'", "time units", "since"),
          "replay": ("'time'", "time units", "since")}
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import xarray as xr
 
-from ..output import atomic_write
+from ..output import write_atomic
 from .config import FieldConfig
 from .generate import ALGORITHM_VERSION, generate_field
 
@@ -70,5 +70,5 @@ def load_or_generate(cfg: FieldConfig, cache_dir) -> xr.Dataset:
             return ds
     ds = generate_field(cfg)
     ds.attrs["field_cache_key"] = key
-    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, format="NETCDF4"))
+    write_atomic(ds, path)  # atomic; CF: no fill value on coordinates, a history line
     return ds
