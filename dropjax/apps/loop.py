@@ -151,9 +151,17 @@ def _main(cfg: DictConfig) -> None:
     log.info("effects added: %s", ", ".join(report["effects_added"]) or "none")
     log.info("held-out (%s) fall-speed RMS: %.3f -> %.3f m/s", report["heldout"],
              report["rms_before_ms"], report["rms_after_ms"])
+    def ms(x):
+        return "-" if x is None else f"{x:+.2f}"
+
+    for b in report.get("heldout_by_band", []):
+        log.info("  %4.0f-%2.0f km (%d sondes): mean residual %s (ASPEN) -> %s (shared law only)"
+                 " / %s (with per-sonde terms) m/s", *b["band_km"], b["n_sondes"],
+                 ms(b["before_mean_ms"]), ms(b["shared_only_mean_ms"]),
+                 ms(b["with_per_sonde_terms_mean_ms"]))
     if n_rej:
         log.info("%d fitting file(s) rejected (listed in the report)", n_rej)
-    log.info("report: %s", out_dir / "loop_report.json")
+    log.info("drag law: %s; report: %s", out_dir / "drag_law.yaml", out_dir / "loop_report.json")
 
 
 def main() -> None:
