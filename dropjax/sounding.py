@@ -70,6 +70,7 @@ class MeasuredFall:
     z_start: float
     z_end: float
     vz_start: float
+    launch_time: str = ""  # the record's release time, ISO 8601 UTC ('' when the file has none)
 
     @property
     def duration(self) -> float:
@@ -142,7 +143,8 @@ def measured_fall(ds, settings: FallSettings = FallSettings()) -> MeasuredFall:
     return MeasuredFall(source=src, sonde_type=str(a.get("sonde_type", "")), mass=m, area=area,
                         cd=cd, t0=float(tt[0]), t=tt - tt[0], z=zz, vz=vv, x=x, y=y,
                         z_start=float(zz[0]), z_end=float(zz[-1]),
-                        vz_start=float(np.median(vv[w])))
+                        vz_start=float(np.median(vv[w])),
+                        launch_time=str(a.get("launch_time", "") or ""))
 
 
 def profile_air(ds, settings: FallSettings = FallSettings(), n: int | None = None,

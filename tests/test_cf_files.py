@@ -108,12 +108,10 @@ def test_cf_checker_finds_no_error(files, kind, tmp_path):
     assert problems - known == set(), (kind, sorted(problems - known))
 
 
-#: What the checker still finds, with the reason (owners: dropjax/windfield, dropjax/replay):
-#: their `time` counts seconds from the field's start or the first free-fall sample with
-#: units "s"; CF wants "seconds since <date>" on a coordinate called time (the readers of
-#: the cache and replay.nc would have to decode it).
-KNOWN = {"field": ("'time'", "time units", "since"),
-         "replay": ("'time'", "time units", "since")}
+#: What the checker still finds, with the reason: the field cache's `time` counts seconds
+#: from the field's start with units "s" (a synthetic field has no date; the cache's readers
+#: take it as a number); CF wants "seconds since <date>" on a coordinate called time.
+KNOWN = {"field": ("'time'", "time units", "since")}
 
 
 def test_trajectories_are_a_cf_trajectory_collection(files):

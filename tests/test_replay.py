@@ -147,6 +147,10 @@ def test_app_writes_report_netcdf_and_figures_and_lists_bad_files(folder, tmp_pa
     assert ds["trajectory"].attrs["cf_role"] == "trajectory_id"
     one = ds.isel(trajectory=0)
     assert one["z_sim"].ndim == 1 and np.isfinite(one["vz_meas"]).sum() > 100
+    # UTC from the file's launch time (the synthetic falls start on 2024-08-13)
+    assert np.issubdtype(one["time"].dtype, np.datetime64)
+    assert str(one["time"].values[0])[:10] == "2024-08-13"
+    assert float(one["time_since_free_fall"][1] - one["time_since_free_fall"][0]) > 0
     assert (tmp_path / "figures" / "vz_profiles.png").stat().st_size > 1000
     assert (tmp_path / "figures" / "residual_by_height.png").stat().st_size > 1000
 

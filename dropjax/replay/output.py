@@ -12,10 +12,25 @@ from .compare import BAND_M
 
 __all__ = ["replay_dataset", "report", "figures"]
 
+def _start_utc(fall) -> float:
+    """Seconds since 1970-01-01 UTC of a fall's first free-fall sample (NaN without a launch
+    time in the file)."""
+    try:
+        t = np.datetime64(fall.launch_time.rstrip("Z"), "ms")
+    except (ValueError, TypeError):
+        return float("nan")
+    if np.isnat(t):
+        return float("nan")
+    return float((t - np.datetime64("1970-01-01T00:00:00", "ms")) / np.timedelta64(1, "s")) \
+        + float(fall.t0)
+
+
 def replay_dataset(batch, result: dict, meta: dict) -> xr.Dataset:
-    """CF discrete-sampling-geometry trajectories (dims `trajectory`, `time`): the simulated
+    """CF discrete-sampling-geometry trajectories (dims `trajectory`, `obs`): the simulated
     series on the replay's 0.5 s grid and the measured ones interpolated onto it (NaN outside
-    the measured span or after landing)."""
+    the measured span or after landing). `time(trajectory, obs)` is UTC (seconds since
+    1970-01-01, from each file's launch time; NaN where a file has none), `time_since_free_fall
+    (obs)` the common grid."""
     n = batch.n
     nt = int(batch.n_save)
     save_dt = float(batch.dt) * batch.n_inner
@@ -35,12 +50,17 @@ def replay_dataset(batch, result: dict, meta: dict) -> xr.Dataset:
                 col = np.interp(t, s["t"][ok], v[ok])
                 col[~inside] = np.nan
                 cols[name][i] = col
-    data = {name: (("trajectory", "time"), cols[name], cf.attrs(name, cf.REPLAY))
+    data = {name: (("trajectory", "obs"), cols[name], cf.attrs(name, cf.REPLAY))
             for name in cf.REPLAY}
     sondes = result["sondes"]
+    start = np.array([_start_utc(f) for f in batch.falls])
     ds = xr.Dataset(data, coords={
-        "time": ("time", t, {"units": "s", "long_name": "time since the first free-fall sample",
-                             "axis": "T"}),
+        "time": (("trajectory", "obs"), start[:, None] + t[None, :],
+                 {"standard_name": "time", "units": "seconds since 1970-01-01 00:00:00",
+                  "calendar": "standard", "axis": "T",
+                  "long_name": "time (UTC) of the replay sample"}),
+        "time_since_free_fall": ("obs", t, {"units": "s",
+                                            "long_name": "time since the first free-fall sample"}),
         "trajectory": ("trajectory", np.array([Path(s["source_file"]).name for s in sondes]),
                        {"cf_role": "trajectory_id", "long_name": "measured sonde file"}),
     })
