@@ -46,7 +46,8 @@ effects:
   pendulum_window_s: 60.0
 
 fit:
-  loss: l2             # l2 | huber: Huber's M-estimate (raw D files with GPS spikes)
+  loss: auto           # auto | l2 | huber: Huber's M-estimate resists GPS spikes; auto = huber
+                       # for raw D files (kind=avaps_d or both), l2 for ASPEN's filtered QC files
   huber_k: 1.345       # Huber's threshold in robust SDs (1.4826 MAD) of the residual
 
 horizontal: true       # the horizontal residual (sonde velocity vs the lagged wind)

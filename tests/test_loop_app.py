@@ -185,3 +185,21 @@ def test_a_reused_run_directory_never_shows_new_figures_beside_an_old_report(tmp
     (tmp_path / "keep.png").write_text("")
     check_writable(tmp_path, "loop_report.json")
     assert not (tmp_path / "loop_report.json").exists() and (tmp_path / "keep.png").exists()
+
+
+def test_fit_loss_auto_is_huber_for_raw_d_files_only():
+    from hydra import compose, initialize_config_module
+
+    from dropjax.apps.loop import settings_from_config
+    from dropjax.simconfig import ConfigError
+
+    def loss(*overrides):
+        with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
+            cfg = compose(config_name="loop", overrides=["data=x", *overrides])
+        return settings_from_config(cfg).effects.loss
+
+    assert loss() == "l2"                                  # qc: ASPEN's filtered dz
+    assert loss("kind=avaps_d") == "huber"                 # raw GPS vz: spikes
+    assert loss("kind=avaps_d", "fit.loss=l2") == "l2"     # as asked
+    with pytest.raises(ConfigError, match=r"fit\.loss = 'median'"):
+        loss("fit.loss=median")

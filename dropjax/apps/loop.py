@@ -27,6 +27,15 @@ KINDS = ("qc", "avaps_d", "both")
 MIXED = ("reject", "keep")
 
 
+def _loss(plain: dict) -> str:
+    """`fit.loss`, with 'auto' resolved: Huber's for raw D files (their GPS spikes), least
+    squares for ASPEN's filtered QC files."""
+    loss = str(plain.get("fit", {}).get("loss", "auto"))
+    if loss == "auto":
+        return "huber" if plain.get("kind") in ("avaps_d", "both") else "l2"
+    return loss
+
+
 def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
     """Validated :class:`dropjax.loop.LoopSettings` from the Hydra config.
 
@@ -73,7 +82,7 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
                           transient_tau_max_s=num("effects.transient_tau_max_s"),
                           pendulum_band_hz=band,
                           pendulum_window_s=num("effects.pendulum_window_s"),
-                          loss=str(plain.get("fit", {}).get("loss", "l2")),
+                          loss=_loss(plain),
                           huber_k=num("fit.huber_k") if "fit" in plain else 1.345)
     dc = CriterionSettings
     crit = CriterionSettings(folds=whole("criterion.folds", dc.folds), z=num("criterion.z"),

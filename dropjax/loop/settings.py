@@ -53,7 +53,7 @@ class LoopSettings:
             errs.append(f"effects.layer_m = {self.effects.layer_m}: must be in (0, 500] m "
                         "(the w_profile grid is at most 500 m)")
         if self.effects.loss not in ("l2", "huber"):
-            errs.append(f"fit.loss = {self.effects.loss!r}: choose 'l2' or 'huber'")
+            errs.append(f"fit.loss = {self.effects.loss!r}: choose 'auto', 'l2' or 'huber'")
         if not self.effects.huber_k > 0:
             errs.append(f"fit.huber_k = {self.effects.huber_k}: must be > 0")
         if self.criterion.folds < 2:
