@@ -13,6 +13,7 @@ from pathlib import Path
 from dropjax.loop import CriterionSettings, LoopSettings, run_loop
 from dropjax.loop.scenarios import SCENARIOS, recovered, write_scenario
 from dropjax.output import atomic_write, write_json_atomic
+from dropjax.validate import ConfigError, check_writable
 
 
 def run(seeds) -> list[dict]:
@@ -73,6 +74,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--out", type=Path, default=Path("docs/loop_scenarios.md"))
     a = ap.parse_args(argv)
+    try:  # before any work: the table could not be saved
+        check_writable(a.out.parent)
+    except ConfigError as err:
+        ap.error(str(err))
     rows = run(a.seeds)
     md = "# The loop on synthetic batches with known effects\n\n" + table(rows, a.seeds)
     atomic_write(a.out, lambda tmp: Path(tmp).write_text(md))

@@ -622,6 +622,17 @@ def main(argv=None):
                     help="run nothing: re-aggregate --out's results.json and profiles.npz")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    unknown = [c for c in args.cospectra.split(",") if c and c not in COSPECTRA]
+    if unknown:
+        ap.error(f"--cospectra: unknown {unknown}; choose from {list(COSPECTRA)}")
+    if args.members is not None and args.members < 1:
+        ap.error(f"--members = {args.members}: must be >= 1")
+    from dropjax.validate import ConfigError, check_writable
+
+    try:  # before any work: a study that could not be saved is not run
+        check_writable(out)
+    except ConfigError as err:
+        ap.error(str(err))
     if args.reaggregate:
         res = write(out, *load(out))
     else:
