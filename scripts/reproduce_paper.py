@@ -25,10 +25,9 @@ import numpy as np
 
 
 def _cfg(overrides):
-    from hydra import compose, initialize_config_module
+    from dropjax.configs import compose
 
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name="simulate", overrides=overrides)
+    return compose("simulate", overrides)
 
 
 def main(argv=None):

@@ -248,10 +248,9 @@ def markdown(agg: dict, meta: dict) -> str:
 # --------------------------------------------------------------------------------------------
 
 def _cfg(overrides):
-    from hydra import compose, initialize_config_module
+    from dropjax.configs import compose
 
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name="simulate", overrides=overrides)
+    return compose("simulate", overrides)
 
 
 def _phys(sim):

@@ -171,19 +171,17 @@ def test_the_simulator_flies_a_measured_file_from_its_own_release(tmp_path):
     """wind=sounding air=sounding: release at the file's first free-fall height with its
     measured vz, through its own air and wind; a synthetic RD41 fall at ASPEN's terminal
     speed (no drag offset) lands when the file says, and falls at its speed at every height."""
-    from hydra import compose, initialize_config_module
-
     from dropjax import io
+    from dropjax.configs import compose
     from dropjax.io.synthetic import synthetic_fall
     from dropjax.simconfig import build_simulation
     from dropjax.sounding import measured_fall
 
     ds = synthetic_fall(None, seed=3, z0=6000.0, noise_sd=0.0)
     path = io.write_aspen_qc_like(ds, tmp_path / "D20240813_120000QC.nc", dtype="float64")
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        cfg = compose(config_name="simulate", overrides=[
-            "model=point", "sonde=RD41", "wind=sounding", f"wind.file={path}",
-            "air=sounding", f"air.file={path}", "ensemble.n_drops=1"])
+    cfg = compose("simulate", [
+        "model=point", "sonde=RD41", "wind=sounding", f"wind.file={path}",
+        "air=sounding", f"air.file={path}", "ensemble.n_drops=1"])
     sim = build_simulation(cfg)
     mf = measured_fall(io.read_qc(path))
     assert float(sim.release.z) == pytest.approx(mf.z_start)

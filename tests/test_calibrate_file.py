@@ -6,16 +6,15 @@ import json
 
 import pytest
 import xarray as xr
-from hydra import compose, initialize_config_module
 
+from dropjax.configs import compose
 from dropjax.simconfig import ConfigError
 
 CD_TRUE = 0.55
 
 
 def _cfg(name, *overrides):
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name=name, overrides=list(overrides))
+    return compose(name, overrides)
 
 
 @pytest.fixture(scope="module")

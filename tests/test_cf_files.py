@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
-from hydra import compose, initialize_config_module
 
+from dropjax.configs import compose
 from dropjax import cf, fall, io
 from dropjax.io.synthetic import synthetic_fall
 
@@ -21,8 +21,7 @@ SMALL = ["field.nt=2048", "ensemble.n_drops=8", "figures=false"]
 
 
 def _cfg(name, *overrides):
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name=name, overrides=list(overrides))
+    return compose(name, overrides)
 
 
 @pytest.fixture(scope="module")

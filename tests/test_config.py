@@ -5,8 +5,8 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_module
 
+from dropjax.configs import compose
 from dropjax import integrate, wind
 from dropjax.simconfig import ConfigError, build_simulation
 
@@ -14,8 +14,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def _cfg(*overrides):
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name="simulate", overrides=list(overrides))
+    return compose("simulate", overrides)
 
 
 def _options(group):

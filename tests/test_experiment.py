@@ -71,10 +71,9 @@ def test_profiles_file_and_figures(experiment):
 
 
 def _cfg(*overrides, cache):
-    from hydra import compose, initialize_config_module
+    from dropjax.configs import compose
 
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name="simulate", overrides=[*SMALL, f"cache_dir={cache}", *overrides])
+    return compose("simulate", [*SMALL, f"cache_dir={cache}", *overrides])
 
 
 def test_field_is_cached_and_reused(tmp_path):

@@ -165,13 +165,11 @@ def test_app_bad_setting_and_missing_data(tmp_path):
 ])
 def test_loop_settings_that_used_to_escape_validation_are_refused(override, message):
     """Issue 14, item 3."""
-    from hydra import compose, initialize_config_module
-
     from dropjax.apps.loop import settings_from_config
+    from dropjax.configs import compose
     from dropjax.simconfig import ConfigError
 
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        cfg = compose(config_name="loop", overrides=["data=x", override])
+    cfg = compose("loop", ["data=x", override])
     with pytest.raises(ConfigError, match=message):
         settings_from_config(cfg)
 
@@ -188,15 +186,12 @@ def test_a_reused_run_directory_never_shows_new_figures_beside_an_old_report(tmp
 
 
 def test_fit_loss_auto_is_huber_for_raw_d_files_only():
-    from hydra import compose, initialize_config_module
-
     from dropjax.apps.loop import settings_from_config
+    from dropjax.configs import compose
     from dropjax.simconfig import ConfigError
 
     def loss(*overrides):
-        with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-            cfg = compose(config_name="loop", overrides=["data=x", *overrides])
-        return settings_from_config(cfg).effects.loss
+        return settings_from_config(compose("loop", ["data=x", *overrides])).effects.loss
 
     assert loss() == "l2"                                  # qc: ASPEN's filtered dz
     assert loss("kind=avaps_d") == "huber"                 # raw GPS vz: spikes

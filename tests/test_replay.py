@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import xarray as xr
-from hydra import compose, initialize_config_module
 
+from dropjax.configs import compose
 from dropjax import fall, integrate, io
 from dropjax.io.synthetic import synthetic_fall
 from dropjax.replay import build_batch, compare, fit_drag_law, fly, measured_profiles
@@ -104,8 +104,7 @@ def test_vmapped_replay_equals_one_sonde_at_a_time():
 # ----------------------------------------------------------------------------- the app
 
 def _cfg(*overrides):
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name="replay", overrides=list(overrides))
+    return compose("replay", overrides)
 
 
 @pytest.fixture(scope="module")
@@ -223,10 +222,9 @@ def test_calibrate_target_drag_law_fits_writes_a_loadable_law_and_scores_held_ou
     assert h["fitted"]["summary"]["vz_rms_ms"] < h["aspen"]["summary"]["vz_rms_ms"]
     law = fall.DragLawFile.read(out / "drag_law.yaml")
     assert law.law("RD41").cd_scale == pytest.approx(f["cd_scale"])
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        cfg = compose(config_name="simulate", overrides=[
-            "wind=loglaw", "model=point", "sonde=RD41", "air=isa", "drag_law=fitted",
-            f"drag_law.file={out / 'drag_law.yaml'}", "drag_law.sonde_type=RD41"])
+    cfg = compose("simulate", [
+        "wind=loglaw", "model=point", "sonde=RD41", "air=isa", "drag_law=fitted",
+        f"drag_law.file={out / 'drag_law.yaml'}", "drag_law.sonde_type=RD41"])
     sim = build_simulation(cfg)
     assert float(sim.params.drag.cd_scale) == pytest.approx(f["cd_scale"])
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
-from hydra import compose, initialize_config_module
 
+from dropjax.configs import compose
 from dropjax import fall, io
 from dropjax.atmosphere import R_DRY_ASPEN_QC, rho_dry
 from dropjax.io.synthetic import synthetic_sonde
@@ -107,8 +107,7 @@ def test_a_sonde_with_a_gap_and_a_partial_fall():
 
 
 def _cfg(*overrides):
-    with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-        return compose(config_name="retrieve", overrides=list(overrides))
+    return compose("retrieve", overrides)
 
 
 def test_app_writes_cf_files_bands_and_lists_bad_files(tmp_path):

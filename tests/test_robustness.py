@@ -110,17 +110,15 @@ def test_member_tables_share_one_compiled_integrator():
     """What the study relies on: `aero.table_ensemble=K` changes arrays only, so every member
     runs through the integrator compiled for the first."""
     import jax
-    from hydra import compose, initialize_config_module
 
     from dropjax import integrate
+    from dropjax.configs import compose
     from dropjax.simconfig import build_simulation
 
     def sim(k):
-        with initialize_config_module(config_module="dropjax.configs", version_base="1.3"):
-            cfg = compose(config_name="simulate", overrides=[
-                "wind=loglaw", f"aero.table_ensemble={k}", "ensemble.n_drops=2",
-                "ensemble.duration=2.0"])
-        return build_simulation(cfg)
+        return build_simulation(compose("simulate", [
+            "wind=loglaw", f"aero.table_ensemble={k}", "ensemble.n_drops=2",
+            "ensemble.duration=2.0"]))
 
     def go(s):
         return jax.block_until_ready(integrate.simulate_ensemble(
