@@ -25,7 +25,7 @@ from .effects import EFFECTS, Model, fit_noise, predict, predict_parts, sonde_fa
 from .features import FallSamples
 
 __all__ = ["fit_local", "fit_model", "fit_shared", "levenberg_marquardt", "predict_heldout",
-           "robust_scale", "shared_covariance"]
+           "forward_jacobian", "robust_scale", "shared_covariance"]
 
 
 # --------------------------------------------------------------------------- shared fit
@@ -82,13 +82,12 @@ def shared_covariance(model: Model, S: FallSamples, shared_only_resid=None):
     x = np.concatenate([np.asarray(m.shared[n], float) for n, _ in nl])
     names = [f"{n}.{nm}" for n, nms in nl for nm in nms]
     r = residual()
-    J = np.empty((r.size, x.size))
-    for j in range(x.size):
-        h = 1e-6 * max(1.0, abs(x[j]))
-        xj = x.copy()
-        xj[j] += h
-        set_x(xj)
-        J[:, j] = (residual() - r) / h
+
+    def fun(xx):
+        set_x(xx)
+        return residual()
+
+    J = forward_jacobian(fun, x, r)
     set_x(x)
     r_data = r[:S.n] if shared_only_resid is None else -np.asarray(shared_only_resid, float)
     bread = np.linalg.pinv(J.T @ J)
@@ -147,6 +146,20 @@ def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
     return model
 
 
+def forward_jacobian(fun, x, r, hi=None) -> np.ndarray:
+    """Forward-difference Jacobian of `fun` at `x` (`r` = fun(x)), steps 1e-6 max(1, |x_j|),
+    taken backwards where a step would cross the upper bound `hi`."""
+    J = np.empty((r.size, x.size))
+    for j in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[j]))
+        xj = x.copy()
+        if hi is not None and xj[j] + h > hi[j]:
+            h = -h
+        xj[j] += h
+        J[:, j] = (fun(xj) - r) / h
+    return J
+
+
 def levenberg_marquardt(fun, x0, lo, hi, max_iter: int = 100, rtol: float = 1e-8):
     """A small projected Levenberg-Marquardt for a few parameters over many residuals.
 
@@ -168,14 +181,7 @@ def levenberg_marquardt(fun, x0, lo, hi, max_iter: int = 100, rtol: float = 1e-8
     mu = 1e-3
     p = x.size
     for _ in range(max_iter):
-        J = np.empty((r.size, p))
-        for j in range(p):
-            h = 1e-6 * max(1.0, abs(x[j]))
-            xj = x.copy()
-            if xj[j] + h > hi[j]:
-                h = -h
-            xj[j] += h
-            J[:, j] = (fun(xj) - r) / h
+        J = forward_jacobian(fun, x, r, hi)
         g = J.T @ r
         # active set: a parameter on a bound whose descent direction points outwards is held
         free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
