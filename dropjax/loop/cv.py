@@ -55,6 +55,7 @@ class CVResult:
     n: dict
     nll_sum: dict
     nll_n: dict
+    folds: Folds | None = None  # the folds it was run on
 
     @property
     def mse(self) -> float:
@@ -94,7 +95,7 @@ def cross_validate(folds: Folds, inits: list) -> CVResult:
         ll = nll[idx]
         okl = np.isfinite(ll)
         ns[s], nn[s] = float(np.sum(ll[okl])), int(okl.sum())
-    return CVResult(pred, nll, fits, sse, n, ns, nn)
+    return CVResult(pred, nll, fits, sse, n, ns, nn, folds)
 
 
 def _per_sonde(res: CVResult, what: str) -> dict:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cv import Folds, make_folds
+from .cv import make_folds
 from .drag_law import loop_drag_law
 from .effects import Model, predict
 from .features import FallSamples, build_samples
@@ -70,12 +70,11 @@ def _sonde_type(S: FallSamples) -> dict:
     return {"mass_kg": m_, "chute_area_m2": a_, "drag_coef": c_}
 
 
-def _cv_shared_only(S: FallSamples, cv, settings: LoopSettings) -> np.ndarray:
+def _cv_shared_only(S: FallSamples, cv) -> np.ndarray:
     """The cross-validation's held-out prediction of each sonde with the shared part of its
     fold's model only (no fit at all to the sonde)."""
-    folds = Folds(S, make_folds(S, settings.criterion.folds, settings.criterion.seed))
     pred = np.full(S.n, np.nan)
-    for (_, test, mask), m in zip(folds.items, cv.fits):
+    for (_, test, mask), m in zip(cv.folds.items, cv.fits):
         pred[mask] = predict_shared_only(m, test)
     return pred
 
@@ -133,7 +132,7 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
              "after_cv": S.meas - cv.pred,
              "shared_only_eval": eval_S.meas - (predict_shared_only(model, eval_S)
                                                 if H is not None else
-                                                _cv_shared_only(S, cv, settings))}
+                                                _cv_shared_only(S, cv))}
     spectra = {key: residual_spectrum(SS, resid[r]) for key, SS, r in (
         ("fit_before", S, "before_fit"), ("fit_after", S, "after_fit"),
         ("heldout_before", eval_S, "before_eval"), ("heldout_after", eval_S, "after_eval"))}
