@@ -14,9 +14,14 @@ failed write never leaves a half-written file.
 
 from __future__ import annotations
 
+import errno
+import glob
 import json
 import os
+import re
+import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -103,12 +108,50 @@ def trajectories_layout(ds: xr.Dataset) -> xr.Dataset:
     return ds
 
 
+#: A temporary file of ours older than this is a leftover of a killed run (SIGKILL, power
+#: loss: no `except` ran) and is removed by the next write to the same folder.
+STALE_TMP_S = 86400.0
+_TMP_RE = re.compile(r"^\..+\.(\d+)\.[A-Za-z0-9_]{6,}\.tmp$")
+
+
+def _remove_stale_tmp(folder: Path, name: str) -> None:
+    """Remove our own leftover temporary files of `name` in `folder`: hidden, named
+    `.<name>.<pid>.<random>.tmp` (what `atomic_write` makes) and older than `STALE_TMP_S`.
+    Nothing else is touched."""
+    now = time.time()
+    try:
+        entries = list(folder.glob(f".{glob.escape(name)}.*.tmp"))
+    except OSError:
+        return
+    for f in entries:
+        try:
+            if _TMP_RE.match(f.name) and f.is_file() and now - f.stat().st_mtime > STALE_TMP_S:
+                f.unlink()
+        except OSError:
+            pass
+
+
+def _disk_full(folder: Path, exc: BaseException) -> bool:
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    try:  # netCDF/HDF5 say "NetCDF: HDF error" without an errno: ask the disk
+        return shutil.disk_usage(folder).free < 1 << 20
+    except OSError:
+        return False
+
+
 def atomic_write(path: str | Path, write) -> Path:
     """Call `write(tmp_path)` on a temporary file beside `path`, then rename it onto `path`
-    (atomic on POSIX): a reader never sees a half-written file, a failure leaves none."""
+    (atomic on POSIX): a reader never sees a half-written file, a failure leaves none. The
+    temporary name `.<name>.<pid>.<random>.tmp` says which process left it if one is killed
+    before it can clean up; such leftovers older than a day are removed by the next write of
+    `name` to the folder. A full disk (ENOSPC, or the HDF5 library's "NetCDF: HDF error" with
+    less than 1 MiB free) raises OSError(ENOSPC) naming the file and the space left."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    _remove_stale_tmp(path.parent, path.name)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp",
+                               dir=path.parent)
     os.close(fd)
     try:
         write(tmp)
@@ -116,8 +159,16 @@ def atomic_write(path: str | Path, write) -> Path:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 -> what a plain open() would give
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, Exception) and _disk_full(path.parent, exc):
+            try:
+                free = f"{shutil.disk_usage(path.parent).free / 1e6:.1f} MB free"
+            except OSError:
+                free = "free space unknown"
+            raise OSError(errno.ENOSPC, f"no space left on the disk writing {path} ({free} in "
+                          f"{path.parent}; the write failed with {type(exc).__name__}: {exc})"
+                          ) from exc
         raise
     return path
 

@@ -22,8 +22,18 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .common import SondeFileError, build_sonde_dataset, check_fall
+from .common import (
+    SondeFileError,
+    build_sonde_dataset,
+    check_fall,
+    check_sonde_params,
+    check_time_base,
+    text_attr,
+)
+from .common import LAUNCH_YEARS, MAX_RECORD_S, SONDE_PARAM_RANGES
 from .physical import check_consistency, mask_impossible
+
+_PARAM_RANGE = {k: v[:2] for k, v in SONDE_PARAM_RANGES.items()}
 
 __all__ = ["read_qc", "write_aspen_qc_like", "QC_REQUIRED", "QC_VARIABLES"]
 
@@ -92,6 +102,7 @@ def parse_time_units(units: str, path="time") -> tuple[np.datetime64, float]:
     """CF time units `<unit> since <date>[ <time>][ <zone>]` -> (reference as UTC, seconds per
     unit). Units: seconds, minutes, hours, days (CF's spellings); the zone: UTC, Z, or an
     offset such as -6:00, +0530, -6 (CF's own example: "hours since 1990-1-1 0:0:0 -6:00")."""
+    units = text_attr(units, "'time' units", path, "bad_units")
     m = re.match(r"\s*([A-Za-z]+)\s+since\s+(.+?)\s*$", units or "")
     if not m or m.group(1).lower() not in _TIME_UNITS:
         raise SondeFileError(path, f"time units '{units}' are not '<seconds|minutes|hours|days> "
@@ -113,6 +124,15 @@ def parse_time_units(units: str, path="time") -> tuple[np.datetime64, float]:
         y, mo, d = (int(x) for x in date.split("-"))
         parts = [float(x) for x in clock.split(":")] if clock else []
         parts += [0.0] * (3 - len(parts))
+        if len(parts) > 3 or not (0 <= parts[0] < 24 and 0 <= parts[1] < 60
+                                  and 0 <= parts[2] < 61):
+            raise SondeFileError(path, f"time units '{units}': the reference time {clock!r} is "
+                                 "not a time of day (hours 0-23, minutes 0-59, seconds 0-60)",
+                                 "bad_units")
+        if not 1678 <= y <= 2261:  # datetime64[ns]; outside, numpy wraps silently
+            raise SondeFileError(path, f"time units '{units}': reference year {y} is outside "
+                                 "1678-2261 (no sounding there; it would not fit datetime64[ns])",
+                                 "bad_units")
         base = np.datetime64(f"{y:04d}-{mo:02d}-{d:02d}", "ns")
         secs = parts[0] * 3600 + parts[1] * 60 + parts[2] - offset_s  # local -> UTC
         return base + np.timedelta64(int(round(secs * 1e9)), "ns"), scale
@@ -140,9 +160,10 @@ def _convert(name: str, values: np.ndarray, units: str | None, path) -> np.ndarr
     table = _UNIT_CONVERSIONS.get(name)
     if table is None:
         return values
-    if name in _OPTIONAL_UNITS and not (units or "").strip():
+    units = text_attr(units, f"variable '{name}' units", path, "bad_units")
+    if name in _OPTIONAL_UNITS and not units.strip():
         return values
-    key = (units or "").strip().lower()
+    key = units.strip().lower()
     if key not in table:
         raise SondeFileError(path, f"variable '{name}' has units '{units}', expected one of "
                              f"{sorted(table)}", "bad_units")
@@ -166,9 +187,68 @@ def _num(v) -> float:
         return float("nan")
 
 
+def _numeric(raw, name: str, path) -> np.ndarray:
+    """A variable's values as float64, or a SondeFileError naming its dtype and a value
+    (a string or compound variable is not data)."""
+    x = raw[name].values
+    if x.dtype.kind not in "fiub":
+        sample = x.ravel()[0] if x.size else ""
+        raise SondeFileError(path, f"variable '{name}' has dtype {x.dtype} (e.g. {sample!r}), "
+                             "not numbers", "bad_attribute")
+    return np.asarray(x, dtype=np.float64)
+
+
+def _sonde_params(ga: dict, path) -> dict[str, float]:
+    """DropSondeMass (g), ChuteArea (cm^2), DragCoef from the global attributes, in SI;
+    missing or empty -> NaN; not a number or outside what sondes have -> SondeFileError."""
+    out = {}
+    for att, key, per in (("DropSondeMass", "mass_kg", 1e3), ("ChuteArea", "chute_area_m2", 1e4),
+                          ("DragCoef", "drag_coef", 1.0)):
+        v = _attr(ga, att)
+        if v is None or (isinstance(v, str) and not v.strip()):
+            out[key] = float("nan")
+            continue
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise SondeFileError(path, f"global attribute {att} = {v!r} is not a number",
+                                 "bad_sonde_params") from None
+        try:
+            out.update(check_sonde_params({key: x / per}, att, allow_missing=True))
+        except ValueError:
+            lo, hi = (b * per for b in _PARAM_RANGE[key])
+            raise SondeFileError(path, f"global attribute {att} = {v!r} is outside "
+                                 f"[{lo:g}, {hi:g}] {_PARAM_UNIT[att]} (real sondes: 158 g / "
+                                 "400 cm^2 mini to 430 g / 900 cm^2 NOAA-HRD, CD about 0.6)",
+                                 "bad_sonde_params") from None
+    return out
+
+
+_PARAM_UNIT = {"DropSondeMass": "g", "ChuteArea": "cm^2", "DragCoef": ""}
+
+
 def _int(v) -> int:
     x = _num(v)
     return int(x) if np.isfinite(x) else -1
+
+
+def _check_time_range(t, launch_offset: float, base, units, path) -> None:
+    """In float seconds, before any datetime64[ns] arithmetic (which wraps silently past
+    2262): the launch date in `LAUNCH_YEARS`, the record within `MAX_RECORD_S` of it."""
+    epoch = float(base.astype("datetime64[ms]").astype(np.int64)) * 1e-3 + launch_offset
+    lo, hi = (float(np.datetime64(f"{y:04d}-01-01", "s").astype(np.int64)) for y in
+              (LAUNCH_YEARS[0], LAUNCH_YEARS[1] + 1))
+    if not lo <= epoch < hi:
+        year = 1970 + epoch / (365.2425 * 86400.0)
+        raise SondeFileError(path, f"launch time in the year {year:.0f} (time units "
+                             f"{units!r}, launch_time {launch_offset:g} s after it) is outside "
+                             f"{LAUNCH_YEARS[0]}-{LAUNCH_YEARS[1]}: a wrong reference date?",
+                             "bad_time")
+    far = float(np.max(np.abs(t - launch_offset)))
+    if far > MAX_RECORD_S:
+        raise SondeFileError(path, f"time: a sample {far / 3600:.4g} h from the launch time "
+                             f"(at most {MAX_RECORD_S / 3600:g} h; time units {units!r}): a "
+                             "wrong time unit or launch_time?", "bad_time")
 
 
 # Over 80 lines: one pass down the file's variables in the order the format gives them
@@ -202,7 +282,7 @@ def read_qc(
         raise SondeFileError(
             path, f"missing variables {missing} (required: {list(QC_REQUIRED)})",
             "missing_variables")
-    t = np.asarray(raw["time"].values, dtype=np.float64)
+    t = _numeric(raw, "time", path)
     if t.ndim != 1 or t.size < 2:
         raise SondeFileError(path, f"'time' has shape {t.shape}, need >= 2 samples", "corrupt")
     if not np.isfinite(t).all():
@@ -222,9 +302,10 @@ def read_qc(
     t = t * scale  # seconds from here on
     launch_offset = 0.0
     if "launch_time" in raw.variables:
-        lt = np.asarray(raw["launch_time"].values, dtype=np.float64).ravel()
+        lt = _numeric(raw, "launch_time", path).ravel()
         if lt.size and np.isfinite(lt[0]):
             launch_offset = float(lt[0]) * scale
+    _check_time_range(t, launch_offset, base, raw["time"].attrs.get("units", ""), path)
     to_ns = lambda s: (np.asarray(s) * 1e9).round().astype("timedelta64[ns]")  # noqa: E731
     time_utc = base + to_ns(t)
     release_utc = base + to_ns(launch_offset)
@@ -235,7 +316,7 @@ def read_qc(
         if qc_name not in raw.variables:
             absent.append(qc_name)
             continue
-        values = np.asarray(raw[qc_name].values, dtype=np.float64).copy()
+        values = _numeric(raw, qc_name, path).copy()
         if values.shape != t.shape:
             raise SondeFileError(path, f"variable '{qc_name}' has shape {values.shape}, "
                                  f"'time' has {t.shape}", "corrupt")
@@ -243,17 +324,15 @@ def read_qc(
             values[np.isclose(values, s, rtol=0.0, atol=1e-3)] = np.nan
         data[name] = _convert(qc_name, values, raw[qc_name].attrs.get("units"), path)
 
+    check_time_base(time_utc, release_utc, path)
     ga = raw.attrs
-    mass_g = _num(_attr(ga, "DropSondeMass"))
-    area_cm2 = _num(_attr(ga, "ChuteArea"))
+    params = _sonde_params(ga, path)
     attrs = {
         "sonde_id": str(_attr(ga, "SondeId", "") or ""),
         "launch_time": str(np.datetime_as_string(release_utc, unit="ms")) + "Z",
         "source_file": str(path),
         "file_kind": "aspen_qc",
-        "mass_kg": mass_g / 1000.0,
-        "chute_area_m2": area_cm2 / 1.0e4,
-        "drag_coef": _num(_attr(ga, "DragCoef")),
+        **params,
         "sonde_params_source": "ASPEN QC global attributes (DropSondeMass g, ChuteArea cm^2, "
                                "DragCoef)",
         "SondeModel": str(_attr(ga, "SondeModel", "") or ""),

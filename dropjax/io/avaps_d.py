@@ -38,8 +38,15 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .common import SondeFileError, build_sonde_dataset, check_fall, classify_sonde_type
-from .physical import check_consistency, mask_impossible
+from .common import (
+    SondeFileError,
+    build_sonde_dataset,
+    check_fall,
+    check_sonde_params,
+    check_time_base,
+    classify_sonde_type,
+)
+from .physical import MAX_OUTLIER_FRACTION, check_consistency, mask_impossible
 
 __all__ = ["read_avaps_d", "D_COLUMNS", "find_release"]
 
@@ -180,6 +187,28 @@ def find_release(t: np.ndarray, spd: np.ndarray, vz: np.ndarray, t_lau: float, *
     return t_fall, f"GPS: first in-fall sample, no aircraft phase recorded{late}"
 
 
+def _mask_motion(cols: dict, path):
+    """The sonde's GPS "wind" direction outside 0..360 degrees or a negative speed give no
+    velocity (`vx`, `vy`): masked when isolated, the file refused when widespread.
+    Returns (count, note) or None."""
+    d, s = cols["wind_dir"], cols["wind_spd"]
+    present = np.isfinite(d) | np.isfinite(s)
+    bad = (np.isfinite(d) & ((d < 0.0) | (d > 360.0))) | (np.isfinite(s) & (s < 0.0))
+    n_bad, n_all = int(bad.sum()), int(present.sum())
+    if not n_bad:
+        return None
+    if n_bad > max(MAX_OUTLIER_FRACTION * n_all, 2):
+        raise SondeFileError(path, f"'wind_dir'/'wind_spd' implausible: {n_bad} of {n_all} rows "
+                             f"have a direction outside [0, 360] deg or a negative speed "
+                             f"(direction {np.nanmin(d[bad]):g} to {np.nanmax(d[bad]):g} deg, "
+                             f"speed {np.nanmin(s[bad]):g} to {np.nanmax(s[bad]):g} m/s)",
+                             "implausible")
+    d[bad] = np.nan
+    s[bad] = np.nan
+    return n_bad, (f"vx/vy: {n_bad} sample(s) with a direction outside [0, 360] deg or a "
+                   "negative speed masked")
+
+
 # Over 80 lines: a line-oriented parser of the D format (header, rows, trailer) whose
 # steps share the parsed columns; split, it would pass a dozen arrays around.
 def read_avaps_d(
@@ -205,6 +234,7 @@ def read_avaps_d(
     not hold (NaN otherwise).
     """
     path = Path(path)
+    sp = check_sonde_params(dict(sonde_params or {}), "sonde_params")
     header, tags, rows, row_lines = _parse(path)
     truncated_end = "END" not in tags
     bad = [i for i, r in enumerate(rows) if len(r) != _NFIELDS or not _STATUS_RE.match(r[1])]
@@ -305,6 +335,8 @@ def read_avaps_d(
     sta = tags.get("STA", [""])[0].split()
     sta_id = sta[0] if sta else ""
 
+    check_time_base(utc, release_utc, path)
+    masked_motion = _mask_motion(cols, path)
     d = np.deg2rad(cols["wind_dir"])
     data = {
         "z": cols["gps_alt"],
@@ -320,7 +352,6 @@ def read_avaps_d(
     }
     sid_type = header.get("Sonde ID/Type/Rev/Built/Sensors", "")
     parts = [p.strip() for p in sid_type.split(",")]
-    sp = dict(sonde_params or {})
     mass = sp.get("mass_kg", np.nan)
     area = sp.get("chute_area_m2", np.nan)
     attrs = {
@@ -350,6 +381,10 @@ def read_avaps_d(
     }
     attrs.update(attrs_extra)
     ds = mask_impossible(build_sonde_dataset(utc, release_utc, data, attrs), path)
+    if masked_motion:
+        ds.attrs["n_masked"] += masked_motion[0]
+        ds.attrs["masked_outliers"] = "; ".join(
+            x for x in (ds.attrs["masked_outliers"], masked_motion[1]) if x)
     ds = check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
                     allow_partial=allow_partial)
     return check_consistency(ds, path)

@@ -11,7 +11,7 @@ import xarray as xr
 
 from .aspen_qc import read_qc
 from .avaps_d import is_avaps_d_name, read_avaps_d
-from .common import SondeFileError
+from .common import SondeFileError, check_sonde_params
 
 __all__ = ["BatchResult", "read_batch", "find_sonde_files", "sonde_type_key",
            "apply_sonde_params"]
@@ -139,6 +139,8 @@ def read_batch(
     """
     if mixed not in ("reject", "keep"):
         raise ValueError(f"mixed must be 'reject' or 'keep', not {mixed!r}")
+    if (d_kwargs or {}).get("sonde_params"):  # a bad setting is said once, not per file
+        check_sonde_params(dict(d_kwargs["sonde_params"]), "sonde_params")
     result = BatchResult()
     try:
         paths = _expand(source, kind)
@@ -207,9 +209,12 @@ def read_batch(
 def apply_sonde_params(datasets, sonde_params: dict) -> None:
     """Give the datasets without fall-model settings (AVAPS D files carry none) the
     configured `sonde_params` (`mass_kg`, `chute_area_m2`, `drag_coef`) and the sonde type
-    they imply; files with their own settings keep them."""
+    they imply; files with their own settings keep them. A setting no real sonde has (0,
+    negative, inf, 1e9, not a number; see `SONDE_PARAM_RANGES`) raises a ValueError naming it,
+    the value and the range."""
     from .common import classify_sonde_type
 
+    sonde_params = check_sonde_params(dict(sonde_params), "sonde_params")
     for ds in datasets:
         if not all(float(ds.attrs.get(k, np.nan)) > 0 for k in sonde_params):
             ds.attrs.update({k: float(v) for k, v in sonde_params.items()})

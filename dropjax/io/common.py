@@ -36,6 +36,12 @@ __all__ = [
     "classify_sonde_type",
     "build_sonde_dataset",
     "check_fall",
+    "SONDE_PARAM_RANGES",
+    "check_sonde_params",
+    "check_time_base",
+    "text_attr",
+    "LAUNCH_YEARS",
+    "MAX_FALL_S",
 ]
 
 # CF attributes of the common layout: one table for the whole project (dropjax.cf).
@@ -58,7 +64,10 @@ class SondeFileError(ValueError):
     ``code`` a short stable tag: ``not_found``, ``empty``, ``not_netcdf``, ``corrupt``,
     ``truncated``, ``not_avaps_d``, ``missing_variables``, ``bad_units``,
     ``non_monotonic_time``, ``all_nan``, ``never_fell``, ``partial_fall``, ``no_release``,
-    ``mixed_sonde_type``, ``unknown_kind``.
+    ``mixed_sonde_type``, ``unknown_kind``, ``implausible`` (a value or a relation between
+    variables no falling sonde can give), ``bad_time`` (a launch date or time base no sounding
+    can have), ``bad_sonde_params`` (a mass, chute area or CD no real sonde has),
+    ``bad_attribute`` (an attribute or variable of the wrong type).
     """
 
     def __init__(self, path, reason: str, code: str = "invalid"):
@@ -80,6 +89,93 @@ def classify_sonde_type(mass_kg: float, chute_area_m2: float) -> str:
         if abs(mass_kg - m) < 1e-3 and abs(chute_area_m2 - a) < 1e-4:
             return name
     return "other"
+
+
+#: Sonde settings that real dropsondes have, SI (lowest, highest, unit, file unit, file scale):
+#: ASPEN's presets are 158 g / 400 cm^2 (mini) to 430 g (NOAA-HRD), 900 cm^2, CD 0.61-0.63;
+#: the ranges leave room for any sonde and parachute built, and refuse 0, negative, inf, 1e9.
+SONDE_PARAM_RANGES: dict[str, tuple[float, float, str]] = {
+    "mass_kg": (0.05, 2.0, "kg"),
+    "chute_area_m2": (0.002, 1.0, "m^2"),
+    "drag_coef": (0.1, 3.0, ""),
+}
+#: Launch years a real sounding can have (refuses a 1677 or 1900 time base, or a wrapped date).
+LAUNCH_YEARS = (1990, 2100)
+#: Longest record after release: a sonde from 25 km at 5 m/s lands in 1.4 h.
+MAX_FALL_S = 4 * 3600.0
+#: Longest whole record (pre-launch rows of a D file included).
+MAX_RECORD_S = 86400.0
+
+
+def check_sonde_params(params: dict, where: str = "sonde_params", *,
+                       allow_missing: bool = False) -> dict[str, float]:
+    """`params` (`mass_kg`, `chute_area_m2`, `drag_coef`, any of them) as floats inside
+    `SONDE_PARAM_RANGES`; a ValueError naming `where`, the name, the value and the range
+    otherwise. `allow_missing`: None / NaN / '' is kept as NaN (a file without its settings)."""
+    out = {}
+    for name, value in params.items():
+        if name not in SONDE_PARAM_RANGES:
+            raise ValueError(f"{where}: unknown setting {name!r} (known: "
+                             f"{sorted(SONDE_PARAM_RANGES)})")
+        lo, hi, unit = SONDE_PARAM_RANGES[name]
+        missing = value is None or (isinstance(value, str) and not value.strip())
+        try:
+            x = float("nan") if missing else float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: {name} = {value!r} is not a number") from None
+        if isinstance(value, bool):
+            raise ValueError(f"{where}: {name} = {value!r} is not a number")
+        if np.isnan(x) and allow_missing:
+            out[name] = x
+            continue
+        if not lo <= x <= hi:
+            raise ValueError(f"{where}: {name} = {value!r} is outside [{lo:g}, {hi:g}] {unit} "
+                             "(real sondes: 158 g / 400 cm^2 mini to 430 g / 900 cm^2 "
+                             "NOAA-HRD, CD about 0.6)".replace(" ]", "]"))
+        out[name] = x
+    return out
+
+
+def text_attr(value, name: str, path, code: str = "bad_attribute") -> str:
+    """An attribute that must be text (`units`, ...): str as is, bytes decoded, None -> '';
+    anything else (a number, an array) -> SondeFileError naming the attribute and value."""
+    if value is None:
+        return ""
+    if isinstance(value, (bytes, np.bytes_)):
+        return bytes(value).decode("utf-8", "replace")
+    if isinstance(value, str):
+        return value
+    if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "SU":
+        return text_attr(value.item(), name, path, code)
+    raise SondeFileError(path, f"{name} is {value!r} ({type(value).__name__}), not text",
+                         code)
+
+
+def check_time_base(time_utc: np.ndarray, release_utc, path) -> None:
+    """A time base a sounding can have: no NaT, a launch date in `LAUNCH_YEARS`, at most
+    `MAX_FALL_S` of record after the release and `MAX_RECORD_S` in all."""
+    time_utc = np.asarray(time_utc, dtype="datetime64[ns]")
+    release_utc = np.datetime64(release_utc, "ns")
+    if np.isnat(release_utc):
+        raise SondeFileError(path, "launch time is NaT (not a time)", "bad_time")
+    nat = np.isnat(time_utc)
+    if nat.any():
+        raise SondeFileError(path, f"time: {int(nat.sum())} of {nat.size} sample times are NaT "
+                             f"(first at index {int(np.argmax(nat))})", "bad_time")
+    year = int(str(np.datetime_as_string(release_utc, unit="Y")))
+    if not LAUNCH_YEARS[0] <= year <= LAUNCH_YEARS[1]:
+        raise SondeFileError(path, f"launch time {np.datetime_as_string(release_utc, 's')} is "
+                             f"outside the years {LAUNCH_YEARS[0]}-{LAUNCH_YEARS[1]} (a wrong "
+                             "time base or reference date?)", "bad_time")
+    if time_utc.size:
+        span = float((time_utc.max() - time_utc.min()).astype(np.int64)) * 1e-9
+        after = float((time_utc.max() - release_utc).astype(np.int64)) * 1e-9
+        if span > MAX_RECORD_S or after > MAX_FALL_S:
+            what = (f"{after / 3600:.3g} h after the release (at most {MAX_FALL_S / 3600:g} h)"
+                    if after > MAX_FALL_S else
+                    f"{span / 3600:.3g} h in all (at most {MAX_RECORD_S / 3600:g} h)")
+            raise SondeFileError(path, f"time: the record spans {what}: a wrong time unit or "
+                                 "time base?", "bad_time")
 
 
 def _float(x) -> float:
