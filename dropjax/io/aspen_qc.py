@@ -136,6 +136,8 @@ def parse_time_units(units: str, path="time") -> tuple[np.datetime64, float]:
         base = np.datetime64(f"{y:04d}-{mo:02d}-{d:02d}", "ns")
         secs = parts[0] * 3600 + parts[1] * 60 + parts[2] - offset_s  # local -> UTC
         return base + np.timedelta64(int(round(secs * 1e9)), "ns"), scale
+    except SondeFileError:
+        raise
     except (ValueError, IndexError):
         raise SondeFileError(path, f"time units '{units}': cannot parse the reference date",
                              "bad_units") from None

@@ -157,6 +157,7 @@ def check_consistency(ds, path):
     n += _check_geopotential(ds, path, notes)
     n += _check_temperature(ds, path, notes)
     n += _check_positions(ds, path, notes)
+    n += _mask_spikes(ds, path, notes)  # masking above can make new neighbours
     _check_altitude_rates(ds, path)
     _check_fall_rate(ds, path)
     ds.attrs["n_masked"] = int(ds.attrs.get("n_masked", 0)) + int(
@@ -170,8 +171,9 @@ def _too_many(n_bad: int, n_all: int) -> bool:
 
 
 def _spikes(t, x, tol: float, limit: int) -> np.ndarray:
-    """Indices of isolated jumps, worst first, masked one at a time (a big spike also pulls
-    its neighbours' residuals); at most `limit` + 1 (more: widespread)."""
+    """Indices of isolated jumps (out and back: a peak above both neighbours, or a dip),
+    worst first, masked one at a time (a big spike also pulls its neighbours' residuals); at
+    most `limit` + 1 (more: widespread)."""
     idx = np.flatnonzero(np.isfinite(x))
     found = []
     while idx.size >= 3 and len(found) <= limit:
@@ -179,7 +181,9 @@ def _spikes(t, x, tol: float, limit: int) -> np.ndarray:
         span = tt[2:] - tt[:-2]
         w = (tt[1:-1] - tt[:-2]) / np.where(span > 0, span, 1.0)
         r = np.abs(xx[1:-1] - (xx[:-2] + w * (xx[2:] - xx[:-2])))
-        r[(span > SPIKE_MAX_GAP_S) | ~np.isfinite(r)] = 0.0
+        d_in, d_out = xx[1:-1] - xx[:-2], xx[1:-1] - xx[2:]
+        peak = (d_in * d_out > 0) & (np.minimum(np.abs(d_in), np.abs(d_out)) > 0.5 * tol)
+        r[(span > SPIKE_MAX_GAP_S) | ~np.isfinite(r) | ~peak] = 0.0  # a step is no spike
         k = int(np.argmax(r))
         if r[k] <= tol:
             break
