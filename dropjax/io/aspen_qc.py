@@ -220,13 +220,13 @@ def _sonde_params(ga: dict, path) -> dict[str, float]:
         except ValueError:
             lo, hi = (b * per for b in _PARAM_RANGE[key])
             raise SondeFileError(path, f"global attribute {att} = {v!r} is outside "
-                                 f"[{lo:g}, {hi:g}] {_PARAM_UNIT[att]} (real sondes: 158 g / "
+                                 f"[{lo:g}, {hi:g}]{_PARAM_UNIT[att]} (real sondes: 158 g / "
                                  "400 cm^2 mini to 430 g / 900 cm^2 NOAA-HRD, CD about 0.6)",
                                  "bad_sonde_params") from None
     return out
 
 
-_PARAM_UNIT = {"DropSondeMass": "g", "ChuteArea": "cm^2", "DragCoef": ""}
+_PARAM_UNIT = {"DropSondeMass": " g", "ChuteArea": " cm^2", "DragCoef": ""}
 
 
 def _int(v) -> int:

@@ -129,9 +129,9 @@ def check_sonde_params(params: dict, where: str = "sonde_params", *,
             out[name] = x
             continue
         if not lo <= x <= hi:
-            raise ValueError(f"{where}: {name} = {value!r} is outside [{lo:g}, {hi:g}] {unit} "
-                             "(real sondes: 158 g / 400 cm^2 mini to 430 g / 900 cm^2 "
-                             "NOAA-HRD, CD about 0.6)".replace(" ]", "]"))
+            raise ValueError(f"{where}: {name} = {value!r} is outside [{lo:g}, {hi:g}]"
+                             f"{' ' + unit if unit else ''} (real sondes: 158 g / 400 cm^2 "
+                             "mini to 430 g / 900 cm^2 NOAA-HRD, CD about 0.6)")
         out[name] = x
     return out
 
@@ -147,7 +147,8 @@ def text_attr(value, name: str, path, code: str = "bad_attribute") -> str:
         return value
     if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "SU":
         return text_attr(value.item(), name, path, code)
-    raise SondeFileError(path, f"{name} is {value!r} ({type(value).__name__}), not text",
+    shown = value.tolist() if isinstance(value, (np.ndarray, np.generic)) else value
+    raise SondeFileError(path, f"{name} is {shown!r} (a {type(value).__name__}), not text",
                          code)
 
 

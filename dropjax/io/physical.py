@@ -222,7 +222,7 @@ def _check_geopotential(ds, path, notes: list) -> int:
     masked; a systematic one masks the whole column (AVAPS's hydrostatic integration started
     from a wrong reference: D20240813_175648 reads 3.4-4.1 km above its pressure's height
     while its GPS altitude agrees), the GPS altitude is the sonde's height."""
-    zg, p = ds["z_geopotential"].values, ds["p"].values
+    zg, p = ds["z_geopotential"].values, _pressure_at(ds["time"].values, ds["p"].values)
     both = np.isfinite(zg) & np.isfinite(p) & (p > 0)
     if both.sum() < 10:
         return 0
@@ -249,7 +249,8 @@ def _check_geopotential(ds, path, notes: list) -> int:
 def _check_temperature(ds, path, notes: list) -> int:
     """T against the ISA's temperature at the same pressure (`T_ISA_BAND`), and its lapse:
     over 4 km or more of the troposphere, temperature falls with height in every real
-    atmosphere (inversions are shallower)."""
+    atmosphere (by 6.5 K/km in the ISA; inversions are shallower): a fitted slope above
+    -1 K/km is a misaligned, reversed or constant column."""
     dT = isa_temperature_offset(ds)
     T = ds["T"].values
     ok = np.isfinite(dT)
@@ -273,11 +274,12 @@ def _check_temperature(ds, path, notes: list) -> int:
     trop = okp & (h >= 0.0) & (h <= 12000.0)
     if trop.sum() >= 20 and np.ptp(h[trop]) >= 4000.0:
         slope = float(np.polyfit(h[trop], T[trop], 1)[0]) * 1000.0
-        if slope > 0.0:
-            raise SondeFileError(path, f"'T' implausible: it rises with height at {slope:+.2g} "
-                                       f"K/km over {np.ptp(h[trop]) / 1000:.0f} km of the "
-                                       "troposphere (every real atmosphere cools with height "
-                                       "there: T misaligned with p or reversed?)", "implausible")
+        if slope > -1.0:
+            raise SondeFileError(path, f"'T' implausible: it does not cool with height "
+                                       f"({slope:+.2g} K/km over {np.ptp(h[trop]) / 1000:.0f} "
+                                       "km of the troposphere; every real atmosphere cools there by "
+                                       "several K/km: T misaligned with p, reversed or "
+                                       "constant?)", "implausible")
     return n_off
 
 
@@ -373,10 +375,25 @@ def check_release(ds, path, min_fall_m: float = 1000.0) -> None:
                              "bad_time")
 
 
+def _pressure_at(t, p, max_gap_s: float = 1.5) -> np.ndarray:
+    """p where measured; between two measured samples no more than `max_gap_s` away on each
+    side, interpolated in ln p; NaN elsewhere."""
+    ok = np.isfinite(p) & (p > 0)
+    if ok.sum() < 2 or ok.all():
+        return p
+    tv = t[ok]
+    k = np.clip(np.searchsorted(tv, t), 1, tv.size - 1)
+    near = (t - tv[k - 1] <= max_gap_s) & (tv[k] - t <= max_gap_s) & (t >= tv[0]) & (
+        t <= tv[-1])
+    lnp = np.interp(t, tv, np.log(p[ok]))
+    return np.where(ok, p, np.where(near, np.exp(lnp), np.nan))
+
+
 def _check_hypsometric(ds, path, notes: list) -> None:
     """GPS altitude against the ISA height of the pressure; isolated disagreements are
-    masked in z, a systematic one refuses the file."""
-    z, p = ds["z"].values, ds["p"].values
+    masked in z, a systematic one refuses the file. A GPS-only sample (a D file's S10 row)
+    is checked against the pressure interpolated from its neighbours."""
+    z, p = ds["z"].values, _pressure_at(ds["time"].values, ds["p"].values)
     both = np.isfinite(z) & np.isfinite(p) & (p > 0)
     if both.sum() < 10:
         return
