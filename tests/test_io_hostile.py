@@ -139,6 +139,7 @@ def test_string_variables_are_refused_with_their_dtype(tmp_path, what):
         raw = raw.assign_coords(time=raw["time"].values.astype(str))
     else:
         raw[what] = raw[what].astype(str)
+        raw[what].attrs = {}  # a float _FillValue on strings: xarray warns, not our case
     path = tmp_path / QC.name
     raw.to_netcdf(path)
     with pytest.raises(io.SondeFileError) as exc:

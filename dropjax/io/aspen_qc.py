@@ -195,6 +195,7 @@ def _numeric(raw, name: str, path) -> np.ndarray:
     x = raw[name].values
     if x.dtype.kind not in "fiub":
         sample = x.ravel()[0] if x.size else ""
+        sample = sample.item() if isinstance(sample, np.generic) else sample
         raise SondeFileError(path, f"variable '{name}' has dtype {x.dtype} (e.g. {sample!r}), "
                              "not numbers", "bad_attribute")
     return np.asarray(x, dtype=np.float64)

@@ -148,7 +148,7 @@ def text_attr(value, name: str, path, code: str = "bad_attribute") -> str:
     if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "SU":
         return text_attr(value.item(), name, path, code)
     shown = value.tolist() if isinstance(value, (np.ndarray, np.generic)) else value
-    raise SondeFileError(path, f"{name} is {shown!r} (a {type(value).__name__}), not text",
+    raise SondeFileError(path, f"{name} is {shown!r} (type {type(value).__name__}), not text",
                          code)
 
 
