@@ -258,33 +258,21 @@ class DragLawFile:
     def read(cls, path) -> DragLawFile:
         """Read and check a drag-law YAML file; a bad one raises `DragLawError` naming the
         field and the value."""
-        import yaml
-
         p = Path(path)
-        try:
-            doc = yaml.safe_load(p.read_text())
-        except OSError as err:
-            raise DragLawError(f"drag_law.file = {path}: cannot be read ({err.strerror})") from None
-        except yaml.YAMLError as err:
-            raise DragLawError(f"drag_law.file = {path}: not YAML ({err})") from None
+        doc = _load_yaml(p, path)
         if not isinstance(doc, dict) or not isinstance(doc.get("laws"), dict) or not doc["laws"]:
             raise DragLawError(f"drag_law.file = {path}: no 'laws' mapping (sonde type -> "
                                "{cd_scale, beta})")
-        re_ref = _number(doc.get("re_ref", RE_REF), p, "re_ref", lo=1.0)
+        re_ref = _number(doc.get("re_ref", RE_REF), p, "re_ref", *RE_REF_RANGE)
         laws = {}
         for name, e in doc["laws"].items():
             if not isinstance(e, dict) or "cd_scale" not in e:
                 raise DragLawError(f"{p}: laws.{name} has no cd_scale")
-            entry = {"cd_scale": _number(e["cd_scale"], p, f"laws.{name}.cd_scale", lo=0.2,
-                                         hi=5.0),
-                     "beta": _number(e.get("beta", 0.0), p, f"laws.{name}.beta", lo=-1.5, hi=1.5)}
+            entry = {"cd_scale": _number(e["cd_scale"], p, f"laws.{name}.cd_scale",
+                                         *CD_SCALE_RANGE),
+                     "beta": _number(e.get("beta", 0.0), p, f"laws.{name}.beta", *BETA_RANGE)}
             if e.get("cov") is not None:
-                c = np.asarray(e["cov"], float)
-                bad = c.size != 4 or not np.all(np.isfinite(c))
-                if bad or np.any(np.diag(c.reshape(2, 2)) < 0):
-                    raise DragLawError(f"{p}: laws.{name}.cov = {e['cov']!r}: must be a finite "
-                                       "2 x 2 covariance with a non-negative diagonal")
-                entry["cov"] = c.reshape(2, 2).tolist()
+                entry["cov"] = _covariance(e["cov"], p, f"laws.{name}.cov")
             for k in ("n_sondes", "se_cd_scale", "se_beta"):
                 if k in e:
                     entry[k] = e[k]
@@ -296,13 +284,110 @@ class DragLawFile:
                    source=str(doc.get("source", "")), path=str(p), model=model)
 
 
+#: The plausible ranges of a drag law's numbers (a file's or a setting's). re_ref: a sonde
+#: falls at Re ~ 5e4 (a mini near the surface) ... 5e5 (an RD41 at 12 km), so a reference
+#: outside [1e3, 1e7] puts every fall decades away from it. beta: CD ~ Re^beta; |beta| = 1
+#: already changes CD tenfold over a decade of Re (measured falls fit ~0.2; a drag crisis is
+#: steeper but not met by a parachute sonde), and beta = 50 gives fall speeds of +215 m/s.
+#: cd_scale: the factor on the file's CD.
+RE_REF_RANGE = (1.0e3, 1.0e7)
+BETA_RANGE = (-1.0, 1.0)
+CD_SCALE_RANGE = (0.2, 5.0)
+#: drag_law.yaml is a few hundred bytes; a larger "file" (/dev/zero, a netCDF by mistake) is
+#: refused before it is read.
+MAX_LAW_FILE_BYTES = 1 << 20
+
+
+def _load_yaml(p: Path, path):
+    """The YAML document of a drag-law file: a regular file below `MAX_LAW_FILE_BYTES`, text,
+    YAML; anything else a `DragLawError` saying which."""
+    import stat
+
+    import yaml
+
+    try:
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise DragLawError(f"drag_law.file = {path}: not a regular file (a folder, a device "
+                               "or a pipe); give a drag_law.yaml")
+        if st.st_size > MAX_LAW_FILE_BYTES:
+            raise DragLawError(f"drag_law.file = {path}: {st.st_size:,} bytes, more than a "
+                               f"drag_law.yaml can be ({MAX_LAW_FILE_BYTES:,}); is it the "
+                               "right file?")
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_LAW_FILE_BYTES + 1)
+    except OSError as err:
+        raise DragLawError(f"drag_law.file = {path}: cannot be read ({err.strerror})") from None
+    if len(raw) > MAX_LAW_FILE_BYTES:
+        raise DragLawError(f"drag_law.file = {path}: more than {MAX_LAW_FILE_BYTES:,} bytes; "
+                           "is it the right file?")
+    try:
+        text = raw.decode("utf-8")
+        if "\x00" in text:
+            raise UnicodeDecodeError("utf-8", raw, 0, 1, "NUL byte")
+    except UnicodeDecodeError:
+        raise DragLawError(f"drag_law.file = {path}: not a text file (binary content); give "
+                           "the drag_law.yaml that dropjax-loop or dropjax-calibrate wrote") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        where = getattr(err, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        what = getattr(err, "problem", None) or type(err).__name__
+        raise DragLawError(f"drag_law.file = {path}: not YAML{at} ({what})") from None
+
+
+def _covariance(v, path, key) -> list:
+    """A 2 x 2 covariance of (cd_scale, beta): four finite numbers as [[a, b], [b, d]] (or a
+    flat list of four), symmetric and positive semi-definite, or `DragLawError`."""
+    shape_ok = isinstance(v, (list, tuple)) and (
+        (len(v) == 4 and all(not isinstance(x, (list, tuple, dict)) for x in v))
+        or (len(v) == 2 and all(isinstance(r, (list, tuple)) and len(r) == 2 for r in v)))
+    try:
+        c = np.asarray(v, float).reshape(2, 2) if shape_ok else None
+    except (TypeError, ValueError):
+        c = None
+    if c is None:
+        raise DragLawError(f"{path}: {key} = {v!r}: must be a 2 x 2 covariance of (cd_scale, "
+                           "beta), [[var, cov], [cov, var]] of numbers")
+    if not np.all(np.isfinite(c)):
+        raise DragLawError(f"{path}: {key} = {v!r}: must be finite")
+    if abs(c[0, 1] - c[1, 0]) > 1e-9 * max(1.0, float(np.abs(c).max())):
+        raise DragLawError(f"{path}: {key} = {v!r}: not symmetric ({c[0, 1]:g} != {c[1, 0]:g})")
+    lam = np.linalg.eigvalsh(0.5 * (c + c.T))
+    if lam.min() < -1e-12 * max(1.0, float(lam.max())) or np.any(np.diag(c) < 0):
+        raise DragLawError(f"{path}: {key} = {v!r}: not positive semi-definite (eigenvalues "
+                           f"{lam[0]:.3g}, {lam[1]:.3g}); a covariance has variances >= 0 and "
+                           "|cov| <= sqrt(var_1 var_2)")
+    return c.tolist()
+
+
+def law_setting_errors(cd_scale, beta, re_ref, prefix: str = "drag_law") -> list[str]:
+    """The drag law given as settings (`drag_law.cd_scale`, `.beta`, `.re_ref`) outside the
+    plausible ranges above, one message each (NaN and non-numbers: the caller's check)."""
+    out = []
+    for key, v, (lo, hi) in (("cd_scale", cd_scale, CD_SCALE_RANGE), ("beta", beta, BETA_RANGE),
+                             ("re_ref", re_ref, RE_REF_RANGE)):
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            continue
+        if x == x and not lo <= x <= hi:
+            out.append(f"{prefix}.{key} = {v!r}: outside the plausible range [{lo:g}, {hi:g}]"
+                       + (" (CD ~ Re^beta; measured falls fit ~0.2)" if key == "beta" else "")
+                       + (" (sondes fall at Re ~ 5e4 ... 5e5)" if key == "re_ref" else ""))
+    return out
+
+
 def _number(v, path, key, lo=-math.inf, hi=math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+        raise DragLawError(f"{path}: {key} = {v!r}: must be a number")
     try:
         x = float(v)
     except (TypeError, ValueError):
         raise DragLawError(f"{path}: {key} = {v!r}: must be a number") from None
     if not (math.isfinite(x) and lo <= x <= hi):
-        raise DragLawError(f"{path}: {key} = {v!r}: outside the plausible range [{lo}, {hi}]")
+        raise DragLawError(f"{path}: {key} = {v!r}: outside the plausible range [{lo:g}, {hi:g}]")
     return x
 
 

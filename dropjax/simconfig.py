@@ -27,7 +27,7 @@ from . import aero as aero_mod
 from . import air as air_mod
 from . import atmosphere as atm
 from . import constants as C
-from . import fall, models
+from . import fall, models, sanity
 from . import environment as env
 from . import wind as wind_mod
 from .integrate import Release
@@ -101,8 +101,16 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
                          " or set inertia.value")
         inertia = math.nan
 
-    if n_drops == n_drops and n_drops != int(n_drops):
+    if isinstance(lookup(cfg, "ensemble.n_drops"), bool):  # float(True) is 1: not a count
+        ck.errors.append(f"ensemble.n_drops = {lookup(cfg, 'ensemble.n_drops')!r}: must be a "
+                         "whole number of drops, not true/false")
+    elif n_drops == n_drops and n_drops != int(n_drops):
         ck.errors.append(f"ensemble.n_drops = {n_drops!r}: must be a whole number")
+    for key, x, (lo, hi), u in (("sonde.mass", mass, sanity.SONDE_MASS_RANGE, "kg"),
+                                ("sonde.area", area, sanity.SONDE_AREA_RANGE, "m2")):
+        if x > 0 and (err := sanity.out_of_range(key, x, lo, hi, u, " (real sondes: mini "
+                                                  "0.158 kg, 0.04 m2; RD41 0.32 kg, 0.09 m2)")):
+            ck.errors.append(err)
     table = None
     member = lookup(cfg, "aero.table_ensemble")
     if member is not None and (isinstance(member, bool) or not isinstance(member, int)):
@@ -187,11 +195,19 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
         vz_off = -float(fall.fall_speed(mass, rho_rel, area, cd0, mu_rel, drag, g))
     else:
         vz_off = ck.number("release.vz_offset", positive=False)
+        if err := sanity.out_of_range("release.vz_offset", vz_off, -sanity.RELEASE_SPEED_MAX,
+                                      sanity.RELEASE_SPEED_MAX, "m/s", " (a fall speed; null "
+                                      "releases the sonde at its terminal speed)"):
+            ck.errors.append(err)
     ck.fail_if_any()
 
     n = int(n_drops)
     check_memory(ck, n, n_save, 8 if model_name == "alternative" else 6,
                  4 if dtype == "float32" else 8)
+    sanity.check_work(ck.errors, f"integrator.dt = {dt:g}, ensemble.n_drops = {n}, "
+                      f"ensemble.duration = {duration:g}", n, duration / dt, n_save, 0,
+                      "use a larger integrator.dt (0.05 s is converged), fewer drops or a "
+                      "shorter ensemble.duration")
     ck.fail_if_any()
     release_times = np.linspace(t_first, t_last, n) if n > 1 else np.array([t_first])
     a0 = math.radians(alpha0)

@@ -57,6 +57,9 @@ class Checker:
 
     def number(self, key, default=None, positive=True, allow_zero=False):
         v = lookup(self.cfg, key, default)
+        if isinstance(v, bool):  # float(True) is 1.0: a switch is not a number
+            self.errors.append(f"{key} = {v!r}: must be a number, not true/false")
+            return math.nan
         try:
             x = float(v)
         except (TypeError, ValueError):
@@ -133,14 +136,92 @@ def preflight_output(argv: list[str]) -> str | None:
     return None
 
 
+def composition_error(config_name: str, argv: list[str]) -> str | None:
+    """Why Hydra cannot compose the app's config from the command line `argv` (an unknown
+    group option such as `optimizer=xyz`, an unknown key, an override that does not parse),
+    as one line naming the setting and the options, or None. Hydra's own message there is a
+    dozen lines (the search path) and exit status 1; the apps say it in one and exit 2.
+    Command lines with Hydra flags other than `-m` (`--cfg`, `--help`, `-cn`, ...) are left
+    to Hydra; in a `-m` sweep the sweep overrides are left to `ValidateFirst` (every job)."""
+    flags = [a for a in argv if a.startswith("-")]
+    if any(f not in ("-m", "--multirun") for f in flags):
+        return None
+    overrides = [a for a in argv if not a.startswith("-")]
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException, MissingConfigException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from .configs import compose
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+        if flags:  # a sweep: its sweep overrides are composed per job by ValidateFirst
+            overrides = [o.input_line for o in parsed if not o.is_sweep_override()]
+        compose(config_name, overrides)
+    except (HydraException, MissingConfigException, OmegaConfBaseException) as err:
+        return hydra_error_line(err, overrides)
+    return None
+
+
+def hydra_error_line(err, overrides=()) -> str:
+    """One line for Hydra's composition error `err`: an unknown group option as
+    `group = 'value': unknown; choose one of [...]`, anything else its message without the
+    config search path."""
+    from hydra.errors import MissingConfigException
+
+    if isinstance(err, MissingConfigException) and err.options and err.missing_cfg_file:
+        group, _, value = str(err.missing_cfg_file).rpartition("/")
+        key = next((o.split("=", 1)[0] for o in overrides
+                    if o.split("=", 1)[0].lstrip("+~").split("@")[0] == group), group)
+        return f"{key} = {value!r}: unknown; choose one of {list(err.options)}"
+    text = str(err).split("Config search path")[0]
+    if err.__cause__ is not None:
+        text += "\n" + str(err.__cause__).splitlines()[0]
+    return " ".join(ln.strip() for ln in text.splitlines() if ln.strip())
+
+
 def preflight_or_exit(app: str) -> None:
-    """`preflight_output` of the command line; on a problem, one line and exit status 2."""
+    """`preflight_output` and `composition_error` of the command line; on a problem, one
+    line and exit status 2."""
     import sys
 
-    err = preflight_output(sys.argv[1:])
+    argv = sys.argv[1:]
+    err = preflight_output(argv) or composition_error(app.removeprefix("dropjax-"), argv)
     if err:
         print(f"{app}: {err}", file=sys.stderr)
         sys.exit(2)
+
+
+def cache_dir_error(setting=None) -> str | None:
+    """Why the wind-field cache folder (`setting`, else `$DROPJAX_CACHE_DIR`, else the
+    default) cannot hold the field, or None: the folder, or its deepest existing parent, must
+    be a directory where a file can really be created (which refuses a file, /dev/null, /proc
+    and a read-only folder), checked before the ~40 s of generating a field."""
+    import os
+    import tempfile
+
+    from .windfield.cache import default_cache_dir
+
+    if setting not in (None, ""):
+        key, path = "cache_dir", Path(str(setting)).expanduser()
+    elif os.environ.get("DROPJAX_CACHE_DIR"):
+        key, path = "DROPJAX_CACHE_DIR", Path(os.environ["DROPJAX_CACHE_DIR"]).expanduser()
+    else:
+        key, path = "the field cache (~/.cache/dropjax)", default_cache_dir()
+    p = path if path.is_absolute() else Path.cwd() / path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    way_out = "; set cache_dir=<folder> or DROPJAX_CACHE_DIR=<folder>"
+    if not p.is_dir():
+        return f"{key} = {path}: cannot hold the wind-field cache, {p} is not a folder{way_out}"
+    if not os.access(p, os.W_OK | os.X_OK):
+        return f"{key} = {path}: cannot hold the wind-field cache, {p} is not writable{way_out}"
+    try:
+        tempfile.TemporaryFile(dir=p).close()
+    except OSError as err:
+        return (f"{key} = {path}: cannot hold the wind-field cache, no file can be created in "
+                f"{p} ({err.strerror}){way_out}")
+    return None
 
 
 
@@ -202,7 +283,7 @@ class ValidateFirst(_Callback):
             try:
                 job_cfg = loader.load_sweep_config(config, list(overrides))
             except Exception as err:  # noqa: BLE001 - Hydra's composition error, one line
-                print(f"{self.app}: {label}{err}", file=sys.stderr)
+                print(f"{self.app}: {label}{hydra_error_line(err, overrides)}", file=sys.stderr)
                 sys.exit(2)
             self._check(job_cfg, label)
 

@@ -102,6 +102,8 @@ def run_fit(c: dict, out_dir: Path) -> dict:
              res.iterations, res.message, res.loss, res.elapsed_s, res.compile_s)
     out, table = experiment.fit_report(ex, res, c["data"].get("kind"),
                                        float(c["target"].get("resolution_threshold", 0.5)))
+    if res.status != "diverged":  # a diverged fit is reported as such (exit 3)
+        _check_fit(out, target.name)
     out["timing_s"] = dict(observations=round(t_obs, 3), compile=round(res.compile_s, 3),
                            fit=round(res.elapsed_s, 3))
     figures = bool(c["output"].get("figures", True))
@@ -140,12 +142,60 @@ def _mass_ratio_settings(c: dict):
               min_speed=ck.number("target.min_speed", 2.0, allow_zero=True),
               use_accel=bool(c["target"].get("use_accel", False)))
     kind = ck.choice("data.kind", ("synthetic", "files"))
+    if kind == "synthetic":
+        ck.errors += _profile_errors(c["data"].get("profile") or {})
     path = c["data"].get("path")
     if kind == "files" and path in (None, "", "???"):
         ck.errors.append(f"data.path = {path!r}: missing; give ASPEN QC files (a file, a folder "
                          "or a glob)")
     ck.fail_if_any()
     return kw, kind, path
+
+
+def _profile_errors(prof: dict) -> list[str]:
+    """data.profile of target=mass_ratio's synthetic falls: every number in the range of a
+    real sonde and fall (a true CD of 0 divided by zero after the run started)."""
+    from dropjax import sanity
+
+    ranges = {"n_sondes": (1, 10_000, ""), "mass_kg": (*sanity.SONDE_MASS_RANGE, "kg"),
+              "chute_area_m2": (*sanity.SONDE_AREA_RANGE, "m2"),
+              "drag_coef": (*sanity.CD_RANGE, ""), "true_drag_coef": (*sanity.CD_RANGE, ""),
+              "z_top": (100.0, 3.0e4, "m"), "dt": (0.01, 10.0, "s"), "w_sigma": (0.0, 10.0, "m/s"),
+              "w_scale_s": (0.1, 1.0e4, "s"), "rh": (0.0, 1.0, ""), "g": (9.7, 9.9, "m s-2")}
+    out = []
+    for k, v in prof.items():
+        key = f"data.profile.{k}"
+        if k not in ranges:
+            out.append(f"{key}: unknown; the profile takes {sorted(ranges)}")
+        elif v is None and k == "true_drag_coef":
+            continue
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+            out.append(f"{key} = {v!r}: must be a number")
+        elif k == "n_sondes" and v != int(v):
+            out.append(f"{key} = {v!r}: must be a whole number")
+        elif err := sanity.out_of_range(key, v, *ranges[k]):
+            out.append(err)
+    return out
+
+
+def _check_fit(out: dict, kind: str) -> None:
+    """A fit's values physical before anything is written (`sanity.Results`)."""
+    from dropjax import fall, sanity
+
+    res = sanity.Results("check the data (a file's DropSondeMass, DragCoef, ChuteArea) and "
+                         "the target's settings")
+    if kind in ("scalar", "table"):
+        res.within("fitted CD", out.get("fitted"), *sanity.CD_RANGE, allow_nan=False)
+    elif kind == "mass_ratio":
+        res.within("fitted K = m / (CD A)", out.get("fitted"), *sanity.MASS_RATIO_RANGE,
+                   "kg m-2", allow_nan=False)
+    elif kind == "drag_law":
+        for typ, f in (out.get("fitted") or {}).items():
+            res.within(f"{typ} cd_scale", f.get("cd_scale"), *fall.CD_SCALE_RANGE,
+                       allow_nan=False)
+            res.within(f"{typ} beta", f.get("beta"), *fall.BETA_RANGE, allow_nan=False)
+    res.within("final loss", out.get("final_loss"), 0.0, 1.0e6, allow_nan=False)
+    res.fail_if_any()
 
 
 def run_mass_ratio(c: dict, out_dir: Path) -> dict:
@@ -172,6 +222,7 @@ def run_mass_ratio(c: dict, out_dir: Path) -> dict:
     if not rows:
         raise CalibrationError("no sonde gave a fit: " + "; ".join(x["reason"] for x in rejected))
     out = mass_ratio.mass_ratio_report(rows, rejected, kw, log=log.info)
+    _check_fit(out, "mass_ratio")
     log.info("wrote %s", _write_json(out, out_dir, c))
     return out
 
@@ -179,6 +230,7 @@ def run_mass_ratio(c: dict, out_dir: Path) -> dict:
 def _drag_law_settings(c: dict):
     """target=drag_law's settings, checked: `(path, model, re_ref, min_sondes_beta,
     per_sonde, sonde_sd, FallSettings)`."""
+    from dropjax import fall
     from dropjax.simconfig import Checker
     from dropjax.sounding import FallSettings
 
@@ -189,6 +241,7 @@ def _drag_law_settings(c: dict):
                          "(data=files data.path='<file | folder | glob>' or a list)")
     model = ck.choice("target.model", ("point", "alternative"))
     re_ref = ck.number("target.re_ref")
+    ck.errors += [e for e in fall.law_setting_errors(1.0, 0.0, re_ref, "target")]
     n_beta = ck.number("target.min_sondes_beta")
     hum = ck.choice("target.fall.humidity", ("dry", "moist"))
     per_sonde = bool(c["target"].get("per_sonde", False))
@@ -227,6 +280,8 @@ def run_drag_law(c: dict, out_dir: Path) -> dict:
     if not fits:
         raise CalibrationError("target=drag_law: no sonde type with a usable fall: "
                                + "; ".join(f"{x['file']}: {x['reason']}" for x in rejected))
+    _check_fit({"fitted": {t: {"cd_scale": f.cd_scale, "beta": f.beta}
+                           for t, (f, _) in fits.items()}}, "drag_law")
     lf = replay.law_file(fits, source=f"dropjax-calibrate target=drag_law data.path={path}",
                          density=fs.humidity)
     law_path = lf.write(out_dir / c["output"].get("drag_law", "drag_law.yaml"))
@@ -337,10 +392,15 @@ def _main(cfg: DictConfig) -> float | None:
 
     from dropjax import progress
     from dropjax.calibrate import CalibrationError
+    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
 
     try:
         with progress.redirect_logging():  # log lines above the progress bars
             summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
+    except ResultError as err:  # a result that is not physical: nothing written
+        log.error("%s", err)
+        print(f"dropjax-calibrate: {err}", file=sys.stderr)
+        sys.exit(EXIT_NOT_PHYSICAL)
     except (CalibrationError, ValueError) as err:  # ConfigError and ObservationError too
         log.error("%s", err)
         print(f"dropjax-calibrate: {err}", file=sys.stderr)

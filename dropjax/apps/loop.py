@@ -95,8 +95,25 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
                       candidates=tuple(str(x) for x in (plain.get("candidates") or ())),
                       horizontal=bool(plain.get("horizontal")))
     ck.errors += st.problems()
+    ck.errors += _count_and_sonde_errors(plain)
     ck.fail_if_any()
     return st
+
+
+def _count_and_sonde_errors(plain: dict) -> list[str]:
+    """`criterion.max_steps` a whole number >= 0 (-1 was accepted) and the
+    sonde settings given by hand (`sonde_params`, in the range of real sondes: a negative mass
+    flew inside the batch)."""
+    from dropjax import sanity
+    from dropjax.validate import lookup
+
+    out = []
+    v = lookup(plain, "criterion.max_steps")
+    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                          or v != int(v) or v < 0):
+        out.append(f"criterion.max_steps = {v!r}: must be a whole number >= 0 (the most "
+                   "effects the greedy selection adds)")
+    return out + sanity.sonde_params_errors(plain.get("sonde_params"))
 
 
 def check_settings(cfg) -> None:
@@ -126,6 +143,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
                     if cfg.sonde_params is not None else None)
     result = run_loop(_source(cfg.data), _source(cfg.holdout), st, kind=str(cfg.kind),
                       mixed=str(cfg.mixed), sonde_params=sonde_params, log=log.info)
+    _check_results(result)
     report = result.report
     report["config"] = OmegaConf.to_container(cfg, resolve=True)
     figures = []
@@ -141,11 +159,35 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     return report
 
 
+def _check_results(result) -> None:
+    """The final model physical before drag_law.yaml and the report are written
+    (`sanity.Results`): each law in the ranges `fall.DragLawFile.read` accepts, a finite,
+    positive semi-definite covariance, fall-speed RMS values below `FALL_SPEED_MAX`."""
+    import numpy as np
+
+    from dropjax import fall, sanity
+
+    res = sanity.Results("check the files' sonde settings or sonde_params")
+    law = result.drag_law
+    res.within("drag law re_ref", law.re_ref, *fall.RE_REF_RANGE, allow_nan=False)
+    for typ, e in law.laws.items():
+        res.within(f"{typ} cd_scale", e.get("cd_scale"), *fall.CD_SCALE_RANGE, allow_nan=False)
+        res.within(f"{typ} beta", e.get("beta", 0.0), *fall.BETA_RANGE, allow_nan=False)
+        if e.get("cov") is not None:
+            c = np.asarray(e["cov"], float).reshape(2, 2)
+            lam = np.linalg.eigvalsh(0.5 * (c + c.T)) if np.all(np.isfinite(c)) else [np.nan]
+            res.within(f"{typ} covariance eigenvalues", lam, -1e-12, np.inf, allow_nan=False)
+    for key in ("rms_before_ms", "rms_after_ms"):
+        res.within(key, result.report.get(key), 0.0, sanity.FALL_SPEED_MAX, "m/s")
+    res.fail_if_any()
+
+
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="loop")
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     from dropjax import progress
+    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
     from dropjax.simconfig import ConfigError
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -156,10 +198,18 @@ def _main(cfg: DictConfig) -> None:
         log.error("%s", err)
         print(f"dropjax-loop: {err}", file=sys.stderr)
         sys.exit(2)
+    except ResultError as err:
+        log.error("%s", err)
+        print(f"dropjax-loop: {err}", file=sys.stderr)
+        sys.exit(EXIT_NOT_PHYSICAL)
     n_rej = len(report["data"]["fit"]["rejected"])
     log.info("effects added: %s", ", ".join(report["effects_added"]) or "none")
-    log.info("held-out (%s) fall-speed RMS: %.3f -> %.3f m/s", report["heldout"],
-             report["rms_before_ms"], report["rms_after_ms"])
+    def rms(x):  # None where nothing was held out or scored: a summary line copes
+        return "-" if x is None else f"{x:.3f}"
+
+    log.info("held-out (%s) fall-speed RMS: %s -> %s m/s", report.get("heldout"),
+             rms(report.get("rms_before_ms")), rms(report.get("rms_after_ms")))
+
     def ms(x):
         return "-" if x is None else f"{x:+.2f}"
 

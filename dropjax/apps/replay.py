@@ -19,6 +19,16 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger("dropjax.replay")
+#: integrator.time_margin above this is refused before any work (issue 26: 1e6 tried to
+#: allocate 86 GB)
+MAX_TIME_MARGIN = 10.0
+#: integrator.dt below this is refused before any work (1e-6 ran for ages)
+MIN_DT = 1.0e-3
+
+
+def _f(x, spec: str = ".3f") -> str:
+    """A number for a log line; '-' where the report has none (no sonde landed, ...)."""
+    return "-" if x is None else format(x, spec)
 
 
 def _source(x):
@@ -29,7 +39,7 @@ def _source(x):
 
 def settings(cfg) -> dict:
     """Every setting checked (named with its value on failure) before any work."""
-    from dropjax import fall
+    from dropjax import fall, sanity
     from dropjax.simconfig import Checker, ConfigError
     from dropjax.sounding import FallSettings
 
@@ -52,9 +62,18 @@ def settings(cfg) -> dict:
     if margin == margin and margin < 1.0:
         ck.errors.append(f"integrator.time_margin = {margin}: must be >= 1 (the replay must "
                          "outlast the longest measured fall)")
+    elif margin == margin and margin > MAX_TIME_MARGIN:
+        ck.errors.append(f"integrator.time_margin = {margin:g}: more than {MAX_TIME_MARGIN:g} x "
+                         "the longest measured fall (a 15 min fall integrated for "
+                         f"{margin * 0.25:.3g} h); the default 1.3 leaves room for a fall the "
+                         "law slows by 30 %")
     if dt > 0 and save_dt > 0 and abs(save_dt / dt - round(save_dt / dt)) > 1e-9:
         ck.errors.append(f"integrator.save_dt = {save_dt} is not a whole multiple of "
                          f"integrator.dt = {dt}")
+    if dt == dt and 0 < dt < MIN_DT:
+        ck.errors.append(f"integrator.dt = {dt:g}: below {MIN_DT:g} s, where nothing changes but "
+                         f"the cost (a 15 min fall is {900 / dt:.3g} RK4 steps per sonde; RK4 "
+                         "at the default 0.05 s is converged to millimetres)")
     if dt == dt and dt > 0.2:
         ck.errors.append(f"integrator.dt = {dt}: too large for a stable RK4 step of a sonde's "
                          "drag relaxation (~1 s near the surface); use <= 0.2 s")
@@ -74,13 +93,13 @@ def settings(cfg) -> dict:
             except fall.DragLawError as err:
                 ck.errors.append(str(err))
     elif kind in ("paper", "aspen"):
-        law = fall.DragLaw.make(ck.number("drag_law.cd_scale", 1.0),
-                                ck.number("drag_law.beta", 0.0, positive=False),
-                                ck.number("drag_law.re_ref", fall.RE_REF))
+        numbers = (ck.number("drag_law.cd_scale", 1.0),
+                   ck.number("drag_law.beta", 0.0, positive=False),
+                   ck.number("drag_law.re_ref", fall.RE_REF))
+        ck.errors += fall.law_setting_errors(*numbers)
+        law = fall.DragLaw.make(*numbers)
     sp = OmegaConf.to_container(cfg.sonde_params) if cfg.get("sonde_params") else None
-    if sp is not None:
-        for k in ("mass_kg", "chute_area_m2", "drag_coef"):
-            ck.number(f"sonde_params.{k}")
+    ck.errors += sanity.sonde_params_errors(sp)
     ck.fail_if_any()
     if prec == "float64":
         import jax
@@ -118,7 +137,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
     import jax
 
-    from dropjax import fall, io
+    from dropjax import fall, io, sanity
     from dropjax.output import write_atomic, write_json_atomic
     from dropjax.replay import build_batch, compare, fly
     from dropjax.replay import output as rout
@@ -140,6 +159,17 @@ def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
         detail = "".join(f"\n  {p}: {r}" for p, r, _ in rejected)
         raise ConfigError(f"data = {cfg.data}: {err.reason}{detail}") from None
     rejected += batch.rejected
+    errs = []
+    n_inner = max(1, round(st["save_dt"] / st["dt"]))
+    passes = 2 + bool(cfg.baseline == "aspen" and cfg.drag_law.kind != "aspen")  # compile+fly,
+    sanity.check_work(errs, f"integrator.dt = {st['dt']:g}, integrator.time_margin = "  # fly,
+                      f"{st['margin']:g}", batch.n, passes * batch.n_save * n_inner,  # base
+                      batch.n_save,
+                      (8 + 3 + 3 + 3) * (4 if st["dtype"] == "float32" else 8) + 1,
+                      "use integrator.dt = 0.05 (converged), time_margin = 1.3, or fewer "
+                      "sondes per run")
+    if errs:
+        raise ConfigError("invalid configuration:\n  " + "\n  ".join(errs))
     timing["read_s"] = round(time.perf_counter() - t0, 3)
     log.info("%d sondes to replay (%d files rejected), %d saved samples each, model=%s, "
              "drag law %s", batch.n, len(rejected), batch.n_save, st["model"], _law_name(cfg))
@@ -163,13 +193,17 @@ def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
             b = compare(batch, fly(batch, fall.DragLaw.paper()))
         base = {"drag_law": "aspen", "summary": b["summary"], "bands": b["bands"],
                 "series": b["series"]}
+    _check_results(result, cfg)
     s = result["summary"]
-    log.info("vz RMS %.3f m/s, mean residual %+.3f m/s, median |fall-time error| %.2f %%",
-             s["vz_rms_ms"], s["vz_mean_residual_ms"], s["fall_time_abs_err_pct_median"])
+    log.info("vz RMS %s m/s, mean residual %s m/s, median |fall-time error| %s %%%s",
+             _f(s["vz_rms_ms"]), _f(s["vz_mean_residual_ms"], "+.3f"),
+             _f(s["fall_time_abs_err_pct_median"], ".2f"),
+             f" ({s['n_not_landed']} of {s['n_sondes']} simulated sondes had not landed)"
+             if s.get("n_not_landed") else "")
     if base:
         b = base["summary"]
-        log.info("  (ASPEN's law: vz RMS %.3f m/s, mean %+.3f, fall time %.2f %%)",
-                 b["vz_rms_ms"], b["vz_mean_residual_ms"], b["fall_time_abs_err_pct_median"])
+        log.info("  (ASPEN's law: vz RMS %s m/s, mean %s, fall time %s %%)", _f(b["vz_rms_ms"]),
+                 _f(b["vz_mean_residual_ms"], "+.3f"), _f(b["fall_time_abs_err_pct_median"], ".2f"))
     with stages("write"):
         write_atomic(rout.replay_dataset(batch, result, meta), out_dir / cfg.output.netcdf)
         figs = []
@@ -189,10 +223,30 @@ def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
     return rep
 
 
+def _check_results(result: dict, cfg) -> None:
+    """The replay is physical before anything is written (`sanity.Results`): simulated fall
+    speeds within `FALL_SPEED_MAX`, finite scores."""
+    from dropjax import sanity
+
+    res = sanity.Results(f"check the drag law ({_law_name(cfg)}), the files' sonde settings "
+                         "(DropSondeMass, DragCoef, ChuteArea) or sonde_params")
+    import numpy as np
+
+    vz = [np.asarray(x["sim"]["vz"], float) for x in result["series"]]
+    res.speed("simulated vz", np.concatenate(vz) if vz else None, sanity.FALL_SPEED_MAX)
+    s = result["summary"]
+    res.within("vz RMS residual", s["vz_rms_ms"], 0.0, sanity.FALL_SPEED_MAX, "m/s",
+               allow_nan=False)
+    res.speed("vz mean residual", s["vz_mean_residual_ms"], sanity.FALL_SPEED_MAX,
+              allow_nan=False)
+    res.fail_if_any()
+
+
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="replay")
 def _main(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
 
+    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
     from dropjax.simconfig import ConfigError
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -205,6 +259,10 @@ def _main(cfg: DictConfig) -> float:
         log.error("%s", err)
         print(f"dropjax-replay: {err}", file=sys.stderr)
         sys.exit(2)
+    except ResultError as err:
+        log.error("%s", err)
+        print(f"dropjax-replay: {err}", file=sys.stderr)
+        sys.exit(EXIT_NOT_PHYSICAL)
     return float(rep["summary"]["vz_rms_ms"])
 
 

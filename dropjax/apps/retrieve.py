@@ -24,7 +24,7 @@ log = logging.getLogger("dropjax.retrieve")
 
 def settings(cfg):
     """Every setting checked before any work: `(RetrieveSettings, law, sonde_params)`."""
-    from dropjax import fall
+    from dropjax import fall, sanity
     from dropjax.retrieve import RetrieveSettings
     from dropjax.simconfig import Checker
 
@@ -57,13 +57,13 @@ def settings(cfg):
             except fall.DragLawError as err:
                 ck.errors.append(str(err))
     elif kind in ("paper", "aspen"):
-        law = fall.DragLaw.make(ck.number("drag_law.cd_scale", 1.0),
-                                ck.number("drag_law.beta", 0.0, positive=False),
-                                ck.number("drag_law.re_ref", fall.RE_REF), reynolds=True)
+        numbers = (ck.number("drag_law.cd_scale", 1.0),
+                   ck.number("drag_law.beta", 0.0, positive=False),
+                   ck.number("drag_law.re_ref", fall.RE_REF))
+        ck.errors += fall.law_setting_errors(*numbers)
+        law = fall.DragLaw.make(*numbers, reynolds=True)
     sp = OmegaConf.to_container(cfg.sonde_params) if cfg.sonde_params is not None else None
-    if sp is not None:
-        for k in ("mass_kg", "chute_area_m2", "drag_coef"):
-            ck.number(f"sonde_params.{k}")
+    ck.errors += sanity.sonde_params_errors(sp)
     ck.fail_if_any()
     return st, law, sp
 
@@ -80,6 +80,28 @@ def _law_of(law, sonde_type):
     if isinstance(law, fall.DragLawFile):
         return law.law(sonde_type), law.covariance(sonde_type)
     return law, None
+
+
+def _not_physical(r: dict) -> str | None:
+    """What is not physical in one sonde's retrieval (`sanity.Results`), or None: every w
+    within `VERTICAL_WIND_MAX`, the fall-mean w within `VERTICAL_WIND_MEAN_MAX` (w is the fall
+    speed minus the law's: a wrong m, A or CD shifts it all), u and v within
+    `HORIZONTAL_WIND_MAX`."""
+    import numpy as np
+
+    from dropjax import sanity
+    from dropjax.retrieve import W_METHODS
+
+    res = sanity.Results()
+    for m in W_METHODS:
+        w = np.asarray(r.get(f"w_{m}", []), float)
+        res.speed(f"w_{m}", w, sanity.VERTICAL_WIND_MAX)
+        if np.isfinite(w).any():
+            res.speed(f"mean w_{m}", float(np.nanmean(w)), sanity.VERTICAL_WIND_MEAN_MAX)
+    for k in [k for k in r if k.startswith(("u_", "v_")) and not k.startswith("u_sigma")]:
+        if isinstance(r[k], np.ndarray) and r[k].dtype.kind == "f":
+            res.speed(k, r[k], sanity.HORIZONTAL_WIND_MAX)
+    return res.text()
 
 
 def run(cfg: DictConfig, out_dir: Path) -> dict:
@@ -112,6 +134,14 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             rejected.append({"source_file": str(ds.attrs.get("source_file", "?")),
                              "reason": getattr(err, "reason", str(err)),
                              "code": getattr(err, "code", "no_law")})
+            continue
+        problem = _not_physical(r)
+        if problem:  # a sonde whose winds cannot be: listed, not written as a result
+            rejected.append({"source_file": str(ds.attrs.get("source_file", "?")),
+                             "reason": f"retrieved winds not physical: {problem}",
+                             "code": "not_physical"})
+            log.warning("%s: retrieved winds not physical, not written: %s",
+                        ds.attrs.get("source_file", "?"), problem)
             continue
         name = Path(r["info"]["source_file"]).name
         path = folder / (name.replace(".nc", "") .replace(".", "_") + "_winds.nc")

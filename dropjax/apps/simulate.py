@@ -25,6 +25,9 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger("dropjax.simulate")
+#: More height bins than this are refused before any work (each costs a column of every
+#: per-sonde profile); 600 m at the ~5 m between 2 Hz samples needs ~120.
+MAX_BINS = 100_000
 #: config value -> `dropjax.sampling` derivative mode
 DERIVATIVES = {"simulated": "true", "fd": "fd", "spline": "spline"}
 
@@ -87,6 +90,14 @@ def check_pipeline_options(cfg) -> None:
         if not ok:
             errs.append(f"{key} = {v!r}: must be a {'whole number' if kind is int else 'number'}"
                         " > 0")
+    n_bins, n_drops = OmegaConf.select(cfg, "composite.n_bins"), OmegaConf.select(
+        cfg, "ensemble.n_drops")
+    if isinstance(n_bins, (int, float)) and not isinstance(n_bins, bool) and n_bins > MAX_BINS:
+        per = 8.0 * 6 * (n_drops if isinstance(n_drops, int) and n_drops > 0 else 1)
+        errs.append(f"composite.n_bins = {n_bins!r}: more than {MAX_BINS:,} height bins "
+                    f"(about {n_bins * per / 2**30:.3g} GiB of per-sonde profiles); bins "
+                    "thinner than the ~5 m between 2 Hz samples stay empty: use "
+                    "composite.n_bins * composite.width ~ release.z (default 100 x 6 m)")
     if float(cfg.retrieval.filter_scale_m) < 0:
         errs.append(f"retrieval.filter_scale_m = {cfg.retrieval.filter_scale_m}: must be >= 0")
     if errs:
@@ -168,6 +179,7 @@ def _run(cfg, out_dir: Path, timing: _Timer, fcfg) -> dict:
              sim.meta["aero_flow"], n, sim.n_save, sim.meta["save_dt_s"], sim.meta["dt_s"])
     traj = _integrate(sim, timing)
     log.info("compiled in %.2f s, integrated in %.3f s", timing["compile_s"], timing["integrate_s"])
+    _check_trajectories(traj, sim, cfg)
     not_landed = int((~jax.numpy.isfinite(traj.t_land)).sum())
     if not_landed:
         log.warning("%d of %d sondes had not landed after ensemble.duration = %s s",
@@ -186,6 +198,63 @@ def _run(cfg, out_dir: Path, timing: _Timer, fcfg) -> dict:
     atomic_write(out_dir / "summary.json", lambda tmp: Path(tmp).write_text(text))
     log.info("wrote %s", out_dir)
     return summary
+
+
+def _hint(cfg) -> str:
+    return (f"check sonde.mass = {cfg.sonde.mass}, release.vz_offset = {cfg.release.vz_offset}, "
+            f"the drag law ({OmegaConf.select(cfg, 'drag_law.kind')}) and integrator.dt = "
+            f"{cfg.integrator.dt}")
+
+
+def _check_trajectories(traj, sim, cfg) -> None:
+    """The flown ensemble is physical before anything is written (`sanity.Results`): finite
+    states until landing, |vz| <= `FALL_SPEED_MAX`, the wind at the sonde within bounds."""
+    import numpy as np
+
+    from dropjax import sanity
+
+    names = sim.model.state_names
+    aloft = ~np.asarray(traj.landed)
+    y = np.asarray(traj.y)
+    res = sanity.Results(_hint(cfg))
+    res.within("trajectory states before landing", np.where(aloft[..., None], y, 0.0),
+               -1e8, 1e8, allow_nan=False)
+    res.speed("vz (sonde fall speed)", np.where(aloft, y[..., names.index("vz")], np.nan),
+              sanity.FALL_SPEED_MAX)
+    wind = np.asarray(traj.wind)
+    res.speed("u, v at the sonde", np.where(aloft[..., None], wind[..., :2], np.nan),
+              sanity.HORIZONTAL_WIND_MAX)
+    res.speed("w at the sonde", np.where(aloft, wind[..., 2], np.nan), sanity.VERTICAL_WIND_MAX)
+    res.fail_if_any()
+
+
+def _check_scores(scores: dict, r, bins, cfg) -> None:
+    """Retrieval scores physical before profiles.nc and summary.json are written."""
+    from dropjax import sanity
+
+    res = sanity.Results(_hint(cfg))
+    for key, bound in (("mean_rmse_ms", sanity.HORIZONTAL_WIND_MAX),
+                       ("w_rmse_ms", sanity.VERTICAL_WIND_MAX),
+                       ("w_mae_ms", sanity.VERTICAL_WIND_MAX)):
+        for m, v in (scores.get(key) or {}).items():
+            res.within(f"{key}.{m}", v, 0.0, bound, "m/s")
+    res.fail_if_any()
+
+
+def _check_samples(r, bins, cfg) -> None:
+    """At least one valid 2 Hz sample inside the height bins, or `ResultError` (before
+    compositing: an empty composite has no profile to score)."""
+    import numpy as np
+
+    from dropjax import sanity
+
+    z = np.where(r["valid"], r["z"], np.nan)
+    inside = (z >= bins.edges[0]) & (z <= bins.edges[-1])
+    if not inside.any():
+        raise sanity.ResultError(
+            f"results not physical, nothing written as a result: no valid 2 Hz sample of any "
+            f"sonde lies in the height bins [{bins.edges[0]:g}, {bins.edges[-1]:g}] m (the "
+            f"sondes landed, or left the bins, before their first samples); {_hint(cfg)}")
 
 
 def check_settings(cfg):
@@ -214,6 +283,11 @@ def check_settings(cfg):
         except Exception as err:  # FieldConfig validation: name the setting and value
             cause = err.__cause__ or err
             raise ConfigError(f"field: {cause}") from None
+        from dropjax.validate import cache_dir_error
+
+        bad_cache = cache_dir_error(cfg.cache_dir)
+        if bad_cache:
+            raise ConfigError(f"invalid configuration:\n  {bad_cache}")
     build_simulation(cfg, gridded_wind=probe_grid(fcfg) if fcfg is not None else None)
     return fcfg
 
@@ -232,12 +306,14 @@ def _experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
     hder = DERIVATIVES[cfg.retrieval.derivatives]
     with timing("retrieve_s"):
         r = pipeline.retrieve_all(traj, phys, hder, float(cfg.retrieval.filter_scale_m))
+    _check_samples(r, bins, cfg)
     with timing("composite_s"):
         truth = comp.field_truth(bins, field_ds.height.values, field_ds.u.values, field_ds.w.values)
         scores, prof = pipeline.evaluate(r, truth, bins, cfg.retrieval.method, hder)
         on_bins = {"vx": pipeline.profiles_on_bins(r, bins, "vx"),
                    "u": pipeline.profiles_on_bins(r, bins, f"u_{cfg.retrieval.method}")}
         u_on_bins = on_bins["vx"]
+    _check_scores(scores, r, bins, cfg)
     out = dict(scores)
     if cfg.compare_models:
         other = "point" if sim.model.name == "alternative" else "alternative"
@@ -338,6 +414,7 @@ def _figures(out_dir, bins, prof, r, model):
 def _main(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
 
+    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
     from dropjax.simconfig import ConfigError
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -350,6 +427,10 @@ def _main(cfg: DictConfig) -> float:
         log.error("%s", err)
         print(f"dropjax-simulate: {err}", file=sys.stderr)
         sys.exit(2)
+    except ResultError as err:
+        log.error("%s", err)
+        print(f"dropjax-simulate: {err}", file=sys.stderr)
+        sys.exit(EXIT_NOT_PHYSICAL)
     return float(summary.get("mean_rmse_ms", {}).get(cfg.retrieval.method, summary["timing_s"]
                                                       .get("integrate_s", 0.0)))
 
