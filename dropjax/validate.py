@@ -15,8 +15,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Checker", "ConfigError", "ValidateFirst", "check_writable", "lookup", "plain",
-           "preflight_or_exit", "preflight_output", "probe_grid"]
+__all__ = ["Checker", "ConfigError", "RUN_MARKER", "ValidateFirst", "cache_dir_error",
+           "check_writable", "composition_error", "lookup", "output_name_error", "plain",
+           "preflight_or_exit", "preflight_output", "probe_grid", "run_dir_taken"]
 
 try:
     from hydra.experimental.callback import Callback as _Callback
@@ -54,6 +55,14 @@ class Checker:
     def __init__(self, cfg: dict):
         self.cfg = cfg
         self.errors: list[str] = []
+
+    def output_name(self, key):
+        """An output file name that stays inside the run folder (see `output_name_error`)."""
+        v = lookup(self.cfg, key)
+        err = output_name_error(key, v)
+        if err:
+            self.errors.append(err)
+        return v
 
     def number(self, key, default=None, positive=True, allow_zero=False):
         v = lookup(self.cfg, key, default)
@@ -94,21 +103,89 @@ def probe_grid(fcfg):
                        dz=jnp.asarray(fcfg.dz * (fcfg.nz - 1)))
 
 
-def check_writable(out_dir, report: str | None = None) -> None:
+#: The file that marks a run folder as taken by one run (written exclusively, never removed):
+#: a second run into the same folder is refused instead of mixing its files with the first's.
+RUN_MARKER = ".dropjax_run.json"
+
+
+def output_name_error(key: str, value) -> str | None:
+    """Why an output file name is not a plain path inside the run folder, or None: names are
+    relative, without `..`, and not empty, so that no setting writes (or clobbers) a file
+    outside the run folder."""
+    s = "" if value is None else str(value)
+    if not s.strip():
+        return f"{key} = {value!r}: must name a file inside the run folder"
+    p = Path(s)
+    if p.is_absolute() or ".." in p.parts or s.startswith("~"):
+        return (f"{key} = {value!r}: must be a name inside the run folder (no absolute path, "
+                f"no '..', no '~'); the run folder is set with hydra.run.dir")
+    return None
+
+
+def check_writable(out_dir, outputs=(), claim: bool = False) -> None:
     """The run directory can be created and written, or `ConfigError` naming it (before any
-    work: nothing is computed for a run that could not be saved). `report`: the file the run
-    writes last; a stale one from an earlier run in the same directory is removed now, so
-    that an interrupted run never leaves new files beside an old report."""
+    work: nothing is computed for a run that could not be saved). Nothing is ever deleted
+    here but the probe file this function itself created.
+
+    `outputs`: the output names the run will write (each checked to stay inside `out_dir`).
+    `claim` (the apps' run folders): take the folder for this run by writing `RUN_MARKER`
+    exclusively; a folder that another run already took, or that already holds one of
+    `outputs`, is refused, so two runs never leave one mixed folder. Without it (a script's
+    output folder) the folder is only probed."""
+    import json
+    import os
+    import tempfile
+    import time
+
     out_dir = Path(out_dir)
+    bad = [e for i, name in enumerate(outputs)
+           if (e := output_name_error(f"output #{i + 1}", name))]
+    if bad:
+        raise ConfigError("invalid configuration:\n  " + "\n  ".join(bad))
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        probe = out_dir / ".write_probe"
-        probe.write_text("")
-        probe.unlink()
-        if report:
-            (out_dir / report).unlink(missing_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write_probe", dir=out_dir)
+        os.close(fd)
+        os.unlink(probe)  # our own probe, just made
     except OSError as err:
         raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
+    if not claim:
+        return
+    present = [str(n) for n in outputs if (out_dir / str(n)).exists()]
+    if present:
+        raise ConfigError(f"output directory {out_dir} already holds {', '.join(present)} of "
+                          f"an earlier run; choose a new folder (hydra.run.dir=...), nothing "
+                          f"is overwritten")
+    info = {"pid": os.getpid(), "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                              time.gmtime())}
+    try:
+        with open(out_dir / RUN_MARKER, "x") as fh:
+            json.dump(info, fh)
+    except FileExistsError:
+        raise ConfigError(f"output directory {out_dir} is already used by another run "
+                          f"({_marker_text(out_dir)}); choose a new folder "
+                          f"(hydra.run.dir=...), runs are never mixed") from None
+    except OSError as err:
+        raise ConfigError(f"output directory {out_dir} cannot be written: {err.strerror}") from None
+
+
+def _marker_text(out_dir: Path) -> str:
+    import json
+
+    try:
+        info = json.loads((out_dir / RUN_MARKER).read_text()[:1000])
+        return f"started {info.get('started_utc', '?')} by process {info.get('pid', '?')}"
+    except (OSError, ValueError, AttributeError):
+        return RUN_MARKER
+
+
+def run_dir_taken(run_dir) -> str | None:
+    """A message if `run_dir` was already taken by a run (its `RUN_MARKER`), else None."""
+    p = Path(run_dir)
+    if (p / RUN_MARKER).exists():
+        return (f"hydra.run.dir = {p}: already used by another run ({_marker_text(p)}); "
+                f"choose a new folder, runs are never mixed")
+    return None
 
 
 def preflight_output(argv: list[str]) -> str | None:
@@ -268,7 +345,16 @@ class ValidateFirst(_Callback):
             sys.exit(2)
 
     def on_run_start(self, config, **kwargs) -> None:
+        import sys
+
         self._check(config)
+        from omegaconf import OmegaConf
+
+        run_dir = OmegaConf.select(config, "hydra.run.dir", default=None)
+        taken = run_dir_taken(run_dir) if run_dir else None
+        if taken:  # before Hydra writes .hydra/ and the log into another run's folder
+            print(f"{self.app}: {taken}", file=sys.stderr)
+            sys.exit(2)
 
     def on_multirun_start(self, config, **kwargs) -> None:
         import sys

@@ -111,8 +111,9 @@ def test_bad_requests_fail_before_the_work(tmp_path, overrides, message):
 
 def test_unknown_sweep_value_is_named(tmp_path):
     r = _simulate(tmp_path, "-m", "inertia=I1,I7", "wind=loglaw")
-    assert r.returncode != 0
-    assert "Could not find 'inertia/I7'" in r.stderr + r.stdout
+    assert r.returncode == 2  # one line naming the job, the group and its options
+    assert ("sweep job 1 (inertia=I7 wind=loglaw): inertia = 'I7': unknown; choose one of "
+            "['I1', 'I2', 'I3']") in r.stderr and "Traceback" not in r.stderr
 
 
 def test_unwritable_output_directory_is_one_clear_message(tmp_path):

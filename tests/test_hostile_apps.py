@@ -151,7 +151,9 @@ def _cases(tmp: Path) -> dict:
             ([d, "sonde_params={mass_kg:0.32,chute_area_m2:0.09,drag_coef:-1}"], {},
              "sonde_params.drag_coef = -1: outside the physical range [0.01, 5]"),
             ([d, "drag_law=xyz"], {},
-             "drag_law = 'xyz': unknown; choose one of ['aspen', 'fitted', 'paper']")],
+             "drag_law = 'xyz': unknown; choose one of ['aspen', 'fitted', 'paper']"),
+            ([d, "output.folder=/proc/x"], {},
+             "output.folder = '/proc/x': must be a name inside the run folder")],
         "calibrate": [
             (["optimizer=xyz"], {}, "optimizer = 'xyz': unknown; choose one of ['adam', "
                                     "'gauss_newton', 'lbfgs', 'sgd']"),

@@ -54,3 +54,60 @@ def test_calibrate_checks_each_target_before_the_folder(tmp_path):
         r = _app("calibrate", tmp_path, *overrides, f"hydra.run.dir={tmp_path / 'out'}")
         assert r.returncode == 2 and named in r.stderr, (overrides, r.stderr[-2000:])
         assert not (tmp_path / "out").exists()
+
+
+# Issue 26: output names confined to the run folder; no check deletes anything; one run per folder.
+
+@pytest.mark.parametrize("name", ["/ABS/victim.json", "../../victim.json", "", "~/v.json"])
+def test_output_names_outside_the_run_folder_are_refused(name):
+    from dropjax.validate import output_name_error
+
+    victim = name.replace("/ABS", "/tmp")
+    assert output_name_error("output.json", victim) is not None
+    assert output_name_error("output.json", "replay.json") is None
+    assert output_name_error("output.folder", "sub/sondes") is None
+
+
+@pytest.mark.parametrize("app", ["replay", "retrieve"])
+def test_an_output_name_outside_the_run_folder_deletes_nothing(app, tmp_path):
+    """The data-loss bug: `output.json=<a file elsewhere>` used to unlink that file at start-up
+    (the stale-report removal) before the run failed on its data."""
+    victim = tmp_path / "precious" / "file.json"
+    victim.parent.mkdir()
+    victim.write_text("keep me")
+    run_dir = tmp_path / "out" / "run"
+    for value in (str(victim), "../../precious/file.json"):
+        r = _app(app, tmp_path, "data=/nonexistent/x.nc", f"output.json={value}",
+                 f"hydra.run.dir={run_dir}")
+        assert r.returncode == 2, r.stderr[-2000:]
+        assert "output.json" in r.stderr and "inside the run folder" in r.stderr
+        assert "Traceback" not in r.stderr
+        assert victim.read_text() == "keep me"
+    assert not run_dir.exists()
+
+
+def test_check_writable_claims_a_folder_once_and_deletes_nothing(tmp_path):
+    from dropjax.validate import RUN_MARKER, ConfigError, check_writable, run_dir_taken
+
+    (tmp_path / ".write_probe").write_text("a user's file")
+    check_writable(tmp_path, ("replay.json",), claim=True)
+    assert (tmp_path / RUN_MARKER).exists() and run_dir_taken(tmp_path)
+    assert (tmp_path / ".write_probe").read_text() == "a user's file"
+    with pytest.raises(ConfigError, match="already used by another run"):
+        check_writable(tmp_path, ("replay.json",), claim=True)
+    check_writable(tmp_path / "fresh")  # only probed: still free
+    assert run_dir_taken(tmp_path / "fresh") is None
+    with pytest.raises(ConfigError, match="inside the run folder"):
+        check_writable(tmp_path / "x", ("/etc/passwd",))
+
+
+def test_a_second_run_into_a_taken_folder_is_refused_before_hydra_writes(tmp_path):
+    from dropjax.validate import RUN_MARKER
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / RUN_MARKER).write_text('{"pid": 1, "started_utc": "2026-01-01T00:00:00Z"}')
+    r = _app("replay", tmp_path, "data=/nonexistent/x.nc", f"hydra.run.dir={run_dir}")
+    assert r.returncode == 2 and "already used by another run" in r.stderr, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    assert sorted(p.name for p in run_dir.iterdir()) == [RUN_MARKER]  # no .hydra, no log

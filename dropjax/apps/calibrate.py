@@ -59,7 +59,9 @@ def run(cfg, out_dir: Path) -> dict:
 
     c = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
     out_dir = Path(out_dir)
-    check_writable(out_dir)
+    names = [v for v in (c.get("output") or {}).values() if isinstance(v, str)]
+    names += ["calibration.json"] * ("json" not in c.get("output", {}))
+    check_writable(out_dir, names, claim=True)
     if c["sim"].get("integrator", {}).get("precision", "float64") == "float64":
         jax.config.update("jax_enable_x64", True)
     tasks = {"mass_ratio": run_mass_ratio, "drag_law": run_drag_law,

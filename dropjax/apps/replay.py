@@ -52,6 +52,8 @@ def settings(cfg) -> dict:
     ck.choice("baseline", ("aspen", None))
     hum = ck.choice("fall.humidity", ("dry", "moist"))
     ck.choice("wind_w", ("none", "aspen"))
+    ck.output_name("output.json")
+    ck.output_name("output.netcdf")
     prec = ck.choice("integrator.precision", ("float64", "float32"))
     fs = FallSettings(skip_start_s=ck.number("fall.skip_start_s", allow_zero=True),
                       min_fall_speed=ck.number("fall.min_fall_speed", allow_zero=True),
@@ -128,7 +130,12 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     from dropjax.simconfig import check_writable
 
     st = settings(cfg)
-    check_writable(out_dir, str(cfg.output.json))
+    from dropjax import fall
+
+    if isinstance(st["law"], fall.DragLawFile):
+        for item in st["law"].unused_by_replay():
+            log.warning("drag_law.yaml: not used by the replay: %s", item)
+    check_writable(out_dir, (str(cfg.output.json), str(cfg.output.netcdf)), claim=True)
     n_stages = 5 + bool(cfg.baseline == "aspen" and cfg.drag_law.kind != "aspen")
     with progress.Stages(n_stages, desc="dropjax-replay") as stages:
         return _run(cfg, out_dir, st, stages)

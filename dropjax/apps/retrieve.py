@@ -33,6 +33,8 @@ def settings(cfg):
         ck.errors.append("data = ???: give the sondes: data='<file | folder | glob>' or a list")
     ck.choice("kind", ("qc", "avaps_d", "both"))
     hum = ck.choice("samples.humidity", ("dry", "moist"))
+    ck.output_name("output.json")
+    ck.output_name("output.folder")
     period = ck.number("derivatives.period_s")
     gap = ck.number("derivatives.max_gap_s")
     if period == period and gap == gap and period > 0 and period < 1.0:
@@ -74,11 +76,26 @@ def check_settings(cfg) -> None:
     settings(cfg)
 
 
+def _say_unused(law) -> None:
+    """Log what a loop's drag_law.yaml carries that the retrieval does not use, and the
+    scatter its w_sigma includes."""
+    from dropjax import fall
+
+    if not isinstance(law, fall.DragLawFile):
+        return
+    for item in law.unused_by_replay():
+        log.warning("drag_law.yaml: not used by the retrieval: %s", item)
+    sd = law.scatter_sd_log_cd()
+    log.info("w_sigma includes the drag law's covariance%s", (
+        f" and one sonde's scatter about the law (SD {sd:.3f} in log CD, a new flight's)"
+        if sd > 0 else " only (the file states no sonde-to-sonde scatter)"))
+
+
 def _law_of(law, sonde_type):
     from dropjax import fall
 
     if isinstance(law, fall.DragLawFile):
-        return law.law(sonde_type), law.covariance(sonde_type)
+        return law.law(sonde_type), law.prediction_covariance(sonde_type)
     return law, None
 
 
@@ -115,7 +132,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     from dropjax.simconfig import ConfigError, check_writable
 
     st, law, sp = settings(cfg)
-    check_writable(out_dir, str(cfg.output.json))
+    check_writable(out_dir, (str(cfg.output.json), str(cfg.output.folder)), claim=True)
+    _say_unused(law)
     t0 = time.perf_counter()
     src = [str(x) for x in cfg.data] if OmegaConf.is_list(cfg.data) else str(cfg.data)
     batch = io.read_batch(src, kind=str(cfg.kind), mixed="keep")

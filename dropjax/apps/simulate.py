@@ -147,7 +147,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     check_writable(out_dir)
     gridded = cfg.wind.kind == "gridded"
     fcfg = check_settings(cfg)
-    check_writable(out_dir, "summary.json")  # valid: a stale summary of an earlier run goes
+    # valid: claim the folder (a folder another run took is refused, never mixed)
+    check_writable(out_dir, (str(cfg.output.trajectories), "summary.json"), claim=True)
     # the stages of the progress bar: field, compile, integrate, write, retrieve, composite,
     # write, figures; compile and integrate again with compare_models
     n_stages = 3 + (4 + bool(cfg.figures) if gridded else 0) + 2 * bool(cfg.compare_models)
@@ -273,6 +274,11 @@ def check_settings(cfg):
 
     if cfg.integrator.precision == "float64":
         jax.config.update("jax_enable_x64", True)
+    from dropjax.validate import output_name_error
+
+    bad_name = output_name_error("output.trajectories", cfg.output.trajectories)
+    if bad_name:
+        raise ConfigError(f"invalid configuration:\n  {bad_name}")
     fcfg = None
     if cfg.wind.kind == "gridded":
         check_pipeline_options(cfg)
