@@ -26,7 +26,7 @@ samples:
   thin: 1
 
 candidates: [air_density, humidity, drag_scale, drag_vs_reynolds, drag_scale_by_type,
-             vertical_air_motion,
+             drag_scale_by_group, vertical_air_motion,
              vertical_acceleration, pendulum, release_transient, gps_noise, sonde_drag_scatter]
 
 criterion:
@@ -36,11 +36,22 @@ criterion:
   one_se: true         # one-standard-error rule by parameter count
   seed: 0
   max_steps: 10
+  z_remove: 1.0        # backward step: an effect stays while keeping it gains > 1 SE
+  pairs: true          # also try two drag effects at once (each may fail alone, win together)
 
 effects:
   layer_m: 500.0               # vertical_air_motion layers = the w_profile grid (<= 500 m)
   re_ref: 2.0e5                # drag_vs_reynolds reference Reynolds number
-  w_ridge: 1.0e-4
+  group_by: flight             # drag_scale_by_group: flight (the file's Flight, else the launch
+                               # date) | date | platform | project | lot (sonde model + revision)
+  w_prior:                     # the batch-mean w(z) a meteorologist expects (docs/loop.md sec. 4)
+    sd_ms: 0.3                 # m/s, its SD aloft (mesoscale mean w is a few cm/s)
+    surface_m: 1000.0          # m: w = 0 at the sea surface, its SD rising over this height
+    length_m: 1000.0           # m: correlation length in height (w varies smoothly)
+    column_mean_sd_ms: 0.05    # m/s: its mean over the sampled column (a few cm/s)
+    max_z: 3.0                 # a fitted w this many prior SDs off (column mean, surface) is
+                               # not accepted: a drag error in disguise
+    data_sd_ms: auto           # m/s, one sonde's layer-mean scatter; auto: from the data
   transient_tau_max_s: 60.0
   pendulum_band_hz: [0.1, 0.9]
   pendulum_window_s: 60.0

@@ -237,6 +237,40 @@ class DragLawFile:
         c = self.entry(sonde_type).get("cov")
         return np.zeros((2, 2)) if c is None else np.asarray(c, float).reshape(2, 2)
 
+    def scatter_sd_log_cd(self, new_flight: bool = True) -> float:
+        """The SD of one sonde's log CD about the law that the loop measured
+        (``model.prediction``: between sondes, and between flights for a sonde of a flight
+        the fit has not seen); 0 where the file states none."""
+        pred = (self.model or {}).get("prediction") or {}
+        keys = ["between_sonde_sd_log_cd"] + ["between_group_sd_log_cd"] * bool(new_flight)
+        vals = [pred.get(k) for k in keys]
+        return float(np.sqrt(sum(float(v) ** 2 for v in vals
+                                  if isinstance(v, (int, float)) and np.isfinite(v))))
+
+    def prediction_covariance(self, sonde_type: str | None = None,
+                              new_flight: bool = True) -> np.ndarray:
+        """The covariance of (cd_scale, beta) for ONE new sonde: the law's own
+        (``covariance``) plus its scatter about the law (``scatter_sd_log_cd``, on cd_scale).
+        A sonde's drag error is one number for its whole fall: what it adds to a retrieved w
+        is correlated along the fall."""
+        cov = self.covariance(sonde_type).copy()
+        cd = float(self.entry(sonde_type)["cd_scale"])
+        cov[0, 0] += (cd * self.scatter_sd_log_cd(new_flight)) ** 2
+        return cov
+
+    def unused_by_replay(self) -> list[str]:
+        """What the file carries that the fall law (replay, retrieve, simulate) does not fly:
+        the loop's w profile, the groups' offsets; said in their logs, never silently."""
+        m = self.model or {}
+        out = []
+        if "vertical_air_motion" in (m.get("effects") or []):
+            out.append("model.w_profile (the batch-mean w: air motion, not part of the fall "
+                       "law; compare retrieved w with it)")
+        if m.get("groups"):
+            out.append(f"model.groups (per-{m['groups'].get('group_by', 'group')} offsets; the "
+                       "laws are a new group's)")
+        return out
+
     def as_dict(self) -> dict:
         return {"dropjax_drag_law": self.FORMAT,
                 "form": "CD_eff = CD x cd_scale x (Re / re_ref)^beta; Re = rho V d / mu, "

@@ -174,15 +174,16 @@ def test_loop_settings_that_used_to_escape_validation_are_refused(override, mess
         settings_from_config(cfg)
 
 
-def test_a_reused_run_directory_never_shows_new_figures_beside_an_old_report(tmp_path):
-    """Issue 14, item 6: the stale report of an earlier run is removed once the settings are
-    valid, so an interrupted run leaves no old report beside its new figures."""
+def test_a_reused_run_directory_is_refused_and_nothing_is_deleted(tmp_path):
+    """Issue 26: a folder that holds an earlier run's report is refused (was: the report was
+    deleted, issue 14's fix), so two runs never mix and no check deletes a file."""
+    from dropjax.simconfig import ConfigError
     from dropjax.validate import check_writable
 
     (tmp_path / "loop_report.json").write_text("{}")
-    (tmp_path / "keep.png").write_text("")
-    check_writable(tmp_path, "loop_report.json")
-    assert not (tmp_path / "loop_report.json").exists() and (tmp_path / "keep.png").exists()
+    with pytest.raises(ConfigError, match="already holds loop_report.json"):
+        check_writable(tmp_path, ("loop_report.json",), claim=True)
+    assert (tmp_path / "loop_report.json").read_text() == "{}"
 
 
 def test_fit_loss_auto_is_huber_for_raw_d_files_only():

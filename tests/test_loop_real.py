@@ -66,14 +66,33 @@ def test_real_falls_reynolds_law_then_sonde_scatter(report, result):
 def test_real_falls_with_the_mini_sondes_kept():
     """The default (mixed: keep) adds the two mini sondes of 2024-08-31: they fall slower
     against their files' settings than the RD41s do, which a CD ~ Re^beta law with beta > 0
-    cannot give them (their Re is lower), so a shared w profile wins the first step. A finding
-    of the data, recorded here so that a change of it is seen."""
-    r = _run("keep").report
+    cannot give them alone (their Re is lower). Issue 22: the w layers that won this step
+    before (a drag error in disguise) are refused as implausible under the w prior, and the
+    pair Reynolds law + law per type wins; no air motion is claimed afterwards."""
+    import numpy as np
+
+    res = _run("keep")
+    r = res.report
     assert r["data"]["fit"]["types"] == {"RD41": 22, "mini": 2}
-    assert r["effects_added"][0] == "vertical_air_motion"
+    step1 = {e["name"]: e for e in r["steps"][0]["candidates"]}
+    assert step1["vertical_air_motion"]["status"] == "implausible"
+    assert r["steps"][0]["effect"] == "drag_vs_reynolds+drag_scale_by_type"
+    assert set(r["final_effects"]) == {"drag_vs_reynolds", "drag_scale_by_type",
+                                       "sonde_drag_scatter"}
+    rd41, mini = res.drag_law.entry("RD41"), res.drag_law.entry("mini")
+    assert abs(rd41["cd_scale"] - 0.9085) < 2 * rd41["se_cd_scale"]   # the RD41-only law
+    assert abs(rd41["beta"] - 0.196) < 2 * rd41["se_beta"]
+    assert mini["cd_scale"] > 1.05                       # the minis fall slower than filed
+    wp = r["w_profile"]
+    w, se, n = (np.array(wp[k], float) for k in ("w_ms", "se_ms", "n_sondes"))
+    ok = n >= 10
+    assert np.all(np.abs(w[ok]) < 2 * se[ok])            # no campaign-mean w is claimed
+    assert r["rms_after_ms"] < 0.45
+    pc = r["predictive_check"]["heldout"]
+    assert pc["share_inside_95"] >= 0.9 and pc["share_inside_68"] >= 0.6
     means = {p["source_file"]: p["mean_before_ms"] for p in r["per_sonde"]
              if p["set"].startswith("fit")}
     ty = {s["source_file"].split("/")[-1]: s["type_label"] for s in r["data"]["fit"]["sondes"]}
-    mini = [m for f, m in means.items() if ty[f] == "mini"]
-    rd41 = [m for f, m in means.items() if ty[f] == "RD41"]
-    assert max(mini) < min(sorted(rd41)[2:])  # slower than all but two RD41s
+    mini_m = [m for f, m in means.items() if ty[f] == "mini"]
+    rd41_m = [m for f, m in means.items() if ty[f] == "RD41"]
+    assert max(mini_m) < min(sorted(rd41_m)[2:])  # slower than all but two RD41s

@@ -36,9 +36,9 @@ def scenario_runs(tmp_path_factory):
 def test_scenario_effects_are_named(scenario_runs, name):
     sc = SCENARIOS[name]
     res = scenario_runs(name)
-    added = res.report["effects_added"]
-    assert set(added) == set(sc.expected), (name, added)
-    assert not set(sc.forbidden) & set(added)
+    added, final = res.report["effects_added"], res.report["final_effects"]
+    assert set(sc.expected) <= set(final) <= set(sc.expected) | set(sc.allowed), (name, final)
+    assert not set(sc.forbidden) & set(final)
     if added:  # the held-out residual with the final model is lower
         assert res.report["rms_after_ms"] < 0.8 * res.report["rms_before_ms"]
 
@@ -46,6 +46,35 @@ def test_scenario_effects_are_named(scenario_runs, name):
 def test_w_layers_profile_is_within_0p3(scenario_runs):
     rec = recovered("vertical_air_motion", scenario_runs("vertical_air_motion"))
     assert rec["w_max_abs_err_ms"] < 0.3
+
+
+def test_a_reynolds_law_and_w_layers_are_both_named_and_split(scenario_runs):
+    """Issue 22: two mechanisms at once (mixed RD41 + mini batch): the law and the w layers
+    both in the final model; the law's beta within 2 SE of the truth."""
+    res = scenario_runs("reynolds_plus_w")
+    assert {"drag_vs_reynolds", "vertical_air_motion"} <= set(res.report["final_effects"])
+    law = res.drag_law.entry("RD41")
+    assert abs(law["beta"] - 0.3) < 2 * law["se_beta"] + 0.02
+    assert recovered("reynolds_plus_w", res)["w_max_abs_err_ms"] < 0.35
+
+
+def test_a_drag_offset_in_one_flight_is_a_group_effect(scenario_runs):
+    """Issue 22: one of two flights 8 % heavier: the group effect, named by the files'
+    Flight attribute, with its factor within 2 SE (+1 %) of the truth; no w layers."""
+    res = scenario_runs("flight_offset")
+    fm = res.report["final_model"]["effects"]
+    assert "drag_scale_by_group" in fm and "vertical_air_motion" not in fm
+    groups = res.drag_law.model["groups"]
+    assert groups["group_by"] == "flight" and set(groups["groups"]) == {"F1", "F2"}
+    f1, f2 = (groups["groups"][g]["cd_factor_vs_reference"] for g in ("F1", "F2"))
+    se = groups["groups"]["F2" if groups["reference"] == "F1" else "F1"]["se_cd_factor"]
+    assert abs(f2 / f1 - 1 / 1.08) < 2 * se + 0.01
+
+
+def test_a_drag_error_in_a_mixed_batch_is_not_taken_for_air_motion(scenario_runs):
+    res = scenario_runs("mixed_drag_no_w")
+    assert "vertical_air_motion" not in res.report["final_effects"]
+    assert recovered("mixed_drag_no_w", res)["w_max_abs_ms"] < 0.2
 
 
 def test_a_shared_offset_is_one_scale_with_no_scatter(scenario_runs):

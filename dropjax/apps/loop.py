@@ -46,6 +46,7 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
     choices, and the loop's own rules (``LoopSettings.problems``).
     """
     from dropjax.loop import CriterionSettings, EffectSettings, FeatureSettings, LoopSettings
+    from dropjax.loop.features import GROUP_KEYS
     from dropjax.simconfig import Checker
 
     plain = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else cfg
@@ -61,6 +62,12 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
     def whole(key, default: int):
         x = num(key)
         return int(x) if math.isfinite(x) else default  # NaN: refused by the Checker already
+
+    def _auto_number(ck_, key):  # 'auto' (or null): None, the loop estimates it
+        from dropjax.validate import lookup
+
+        v = lookup(plain, key, "auto")
+        return None if v in (None, "auto") else ck_.number(key)
 
     band = plain.get("effects", {}).get("pendulum_band_hz")
     try:
@@ -78,7 +85,14 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
         min_samples=whole("samples.min_samples", FeatureSettings.min_samples),
         thin=whole("samples.thin", FeatureSettings.thin))
     effs = EffectSettings(g=num("baseline.g"), layer_m=num("effects.layer_m"),
-                          re_ref=num("effects.re_ref"), w_ridge=num("effects.w_ridge"),
+                          re_ref=num("effects.re_ref"),
+                          group_by=str(ck.choice("effects.group_by", GROUP_KEYS, "flight")),
+                          w_prior_sd_ms=num("effects.w_prior.sd_ms"),
+                          w_prior_surface_m=num("effects.w_prior.surface_m"),
+                          w_prior_length_m=num("effects.w_prior.length_m"),
+                          w_prior_column_mean_sd_ms=num("effects.w_prior.column_mean_sd_ms"),
+                          w_prior_max_z=num("effects.w_prior.max_z"),
+                          w_data_sd_ms=_auto_number(ck, "effects.w_prior.data_sd_ms"),
                           transient_tau_max_s=num("effects.transient_tau_max_s"),
                           pendulum_band_hz=band,
                           pendulum_window_s=num("effects.pendulum_window_s"),
@@ -89,7 +103,9 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
                              min_rel_gain=num("criterion.min_rel_gain"),
                              one_se=bool(plain.get("criterion", {}).get("one_se")),
                              seed=whole("criterion.seed", dc.seed),
-                             max_steps=whole("criterion.max_steps", dc.max_steps))
+                             max_steps=whole("criterion.max_steps", dc.max_steps),
+                             pairs=bool(plain.get("criterion", {}).get("pairs", True)),
+                             z_remove=num("criterion.z_remove"))
     st = LoopSettings(features=feats, effects=effs, criterion=crit,
                       base_density=str(plain.get("baseline", {}).get("density")),
                       candidates=tuple(str(x) for x in (plain.get("candidates") or ())),
@@ -138,7 +154,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     from dropjax.simconfig import check_writable
 
     st = settings_from_config(cfg)
-    check_writable(out_dir, "loop_report.json")
+    check_writable(out_dir, ("loop_report.json", "drag_law.yaml"), claim=True)
     sonde_params = (OmegaConf.to_container(cfg.sonde_params)
                     if cfg.sonde_params is not None else None)
     result = run_loop(_source(cfg.data), _source(cfg.holdout), st, kind=str(cfg.kind),

@@ -262,7 +262,8 @@ def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.
                    drag_coef: float = SONDES["RD41"]["cd"],
                    launch_time: str = "2024-08-13T12:00:00.000", sonde_id: str = "900000000",
                    u: float = 6.0, v: float = -2.0,
-                   declared_mass_kg: float | None = None) -> xr.Dataset:
+                   declared_mass_kg: float | None = None, w_layers: dict | None = None,
+                   flight: str = "", cd_growth_per_s: float = 0.0) -> xr.Dataset:
     """One synthetic measured fall (the readers' layout, ``file_kind='synthetic'``) with the
     hidden ``effect`` (see the module docstring); ``params`` override its defaults. The
     generator's draws, in order: the warm offset (when ``dT0`` is None), the sonde's factor
@@ -283,11 +284,13 @@ def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.
         else np.zeros(n_max)
 
     def w_air(z, i):
-        return true_w(z, effect, prm) + red[min(i, n_max - 1)]
+        extra = true_w(z, "vertical_air_motion", w_layers) if w_layers is not None else 0.0
+        return true_w(z, effect, prm) + extra + red[min(i, n_max - 1)]
 
     def vz_at(z, i):
         t = i * dt
         V, *_ = _terminal(z, atm, effect, prm, mass_kg, chute_area_m2, drag_coef, q)
+        V = V / np.sqrt(1.0 + cd_growth_per_s * t)
         vz = w_air(z, i) - V
         if effect == "release_transient":
             vz -= prm["A"] * np.exp(-t / prm["tau_s"])
@@ -307,8 +310,8 @@ def synthetic_fall(effect=None, params=None, *, seed: int = 0, z0: float = 8000.
     V_aspen = fall.terminal_speed(m_file, rho_dry(p, T, R_SYN), chute_area_m2, drag_coef, G)
     return _drifting_sonde(np.arange(n) * dt, dt, z, p, T, rh, vz, vz + V_aspen, u, v, 13.0,
                            -57.0, launch_time,
-                           _attrs(sonde_id, m_file, chute_area_m2, drag_coef,
-                                  f"synthetic, hidden effect {effect}"))
+                           {**_attrs(sonde_id, m_file, chute_area_m2, drag_coef,
+                                     f"synthetic, hidden effect {effect}"), "flight": flight})
 
 
 def write_synthetic_set(folder, n: int, effect=None, params=None, *, seed: int = 0,

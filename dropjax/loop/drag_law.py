@@ -20,7 +20,14 @@ import numpy as np
 
 from .. import fall
 from ..output import json_ready
-from .effects import DragScale, DragScaleByType, DragVsReynolds, Model, SondeDragScatter
+from .effects import (
+    DragScale,
+    DragScaleByGroup,
+    DragScaleByType,
+    DragVsReynolds,
+    Model,
+    SondeDragScatter,
+)
 from .features import FallSamples
 from .fit import shared_covariance
 from .select import predict_shared_only
@@ -28,25 +35,74 @@ from .select import predict_shared_only
 __all__ = ["loop_drag_law"]
 
 
-def _type_law(t: str, ref: str, values: dict, names: list, cov: np.ndarray) -> dict:
-    """The law of sonde type ``t`` and its 2 x 2 covariance of (cd_scale, beta)."""
-    logs = [f"{DragScale.name}.log_c", f"{DragVsReynolds.name}.log_k"]
+def _type_law(t: str, ref: str, values: dict, names: list, cov: np.ndarray,
+              group_weights: dict | None = None) -> dict:
+    """The law of sonde type ``t`` and its 2 x 2 covariance of (cd_scale, beta).
+    ``group_weights``: ``{parameter name: weight}`` of ``drag_scale_by_group``'s offsets in
+    the law of a new flight (their sonde-weighted mean), or None."""
+    logs = {f"{DragScale.name}.log_c": 1.0, f"{DragVsReynolds.name}.log_k": 1.0}
     if t != ref:
-        logs.append(f"{DragScaleByType.name}.log_c_{t}")
-    total = sum(values.get(k, 0.0) for k in logs)
+        logs[f"{DragScaleByType.name}.log_c_{t}"] = 1.0
+    logs.update(group_weights or {})
+    total = sum(w * values.get(k, 0.0) for k, w in logs.items())
     cd_scale = float(np.exp(-total))
     beta_key = f"{DragVsReynolds.name}.beta"
     beta = float(values.get(beta_key, 0.0))
     D = np.zeros((2, len(names)))
     for j, nm in enumerate(names):
         if nm in logs:
-            D[0, j] = -cd_scale
+            D[0, j] = -cd_scale * logs[nm]
         if nm == beta_key:
             D[1, j] = 1.0
     c2 = D @ cov @ D.T if len(names) else np.zeros((2, 2))
     return {"cd_scale": cd_scale, "beta": beta, "cov": c2.tolist(),
             "se_cd_scale": float(np.sqrt(max(c2[0, 0], 0.0))),
             "se_beta": float(np.sqrt(max(c2[1, 1], 0.0)))}
+
+
+def _groups(model: Model, values: dict, names: list, cov: np.ndarray):
+    """``drag_scale_by_group``'s offsets: the weights of a new flight's law (the groups'
+    sonde-weighted mean offset) and the ``groups`` section of the file (each group's factor on
+    CD with its SE, the between-group SD)."""
+    st = model.settings
+    rep = model.params_report(DragScaleByGroup.name)
+    w = np.asarray(st.sonde_group_counts, float)
+    w = w / w.sum()
+    keys = [f"{DragScaleByGroup.name}.log_c_{g}" for g in st.sonde_groups[1:]]
+    weights = dict(zip(keys, w[1:]))
+    idx = {n: i for i, n in enumerate(names)}
+    per = {}
+    for g, lc in zip(st.sonde_groups, DragScaleByGroup().offsets(model)):
+        k = f"{DragScaleByGroup.name}.log_c_{g}"
+        var = float(cov[idx[k], idx[k]]) if k in idx else 0.0
+        per[g] = {"cd_factor_vs_reference": float(np.exp(-lc)),
+                  "se_cd_factor": float(np.exp(-lc) * np.sqrt(max(var, 0.0))),
+                  "n_sondes": int(rep["sondes_per_group"][g])}
+    sd = float(rep["between_group_sd_log"])
+    return weights, {
+        "group_by": st.group_by, "reference": st.sonde_groups[0], "groups": per,
+        "between_group_sd_log_cd": sd,
+        "note": ("the laws above are a new group's (the groups' sonde-weighted mean offset); "
+                 "a sonde of a listed group falls with CD x cd_factor_vs_reference x the "
+                 "reference's law; a new group scatters about the mean by "
+                 "between_group_sd_log_cd in log CD")}
+
+
+def _prediction(model: Model, S: FallSamples, core: dict, groups: dict | None) -> dict:
+    """What a prediction for a new sonde must carry besides the law's own uncertainty: the
+    sonde-to-sonde and group-to-group scatter (log CD), and the loop's predictive check."""
+    out = {"between_sonde_sd_log_cd": None, "between_group_sd_log_cd":
+           (groups or {}).get("between_group_sd_log_cd"),
+           "note": ("fall speed V ~ CD^(-1/2): a sonde's fall-speed factor has SD "
+                    "between_sonde_sd_log_cd / 2; add these to the law's covariance for a new "
+                    "sonde (and a new flight)")}
+    if model.has(SondeDragScatter.name):
+        q = model.q[np.unique(S.sonde)]
+        out["between_sonde_sd_log_cd"] = float(2.0 * np.std(np.log(q), ddof=1))
+    pc = core.get("predictive_check")
+    if pc:
+        out["predictive_check"] = pc
+    return out
 
 
 def loop_drag_law(model: Model, S: FallSamples, core: dict, source: str = "") -> fall.DragLawFile:
@@ -68,9 +124,12 @@ def loop_drag_law(model: Model, S: FallSamples, core: dict, source: str = "") ->
     counts = S.type_counts()
     types = list(model.settings.sonde_types) or list(counts)
     ref = types[0]
+    gw, groups = None, None
+    if model.has(DragScaleByGroup.name):
+        gw, groups = _groups(model, values, names, cov)
     laws = {}
     for t in types:
-        law = _type_law(t, ref, values, names, cov)
+        law = _type_law(t, ref, values, names, cov, gw)
         law["n_sondes"] = int(counts.get(t, 0))
         if t != ref and not model.has(DragScaleByType.name):
             law["note"] = f"the law of {ref}: drag_scale_by_type was not significant"
@@ -90,6 +149,9 @@ def loop_drag_law(model: Model, S: FallSamples, core: dict, source: str = "") ->
              "rms_after_shared_only_ms": core.get("rms_after_shared_only_ms"),
              "shared_parameters": values,
              "shared_covariance": {"names": names, "cov": np.asarray(cov).tolist()}}
+    if groups is not None:
+        extra["groups"] = groups
+    extra["prediction"] = _prediction(model, S, core, groups)
     if model.has(SondeDragScatter.name):
         q = model.q[np.unique(S.sonde)]
         extra["sonde_drag_scatter"] = {

@@ -34,12 +34,14 @@ from ..fall import chute_diameter
 __all__ = [
     "FallSamples",
     "FeatureSettings",
+    "GROUP_KEYS",
     "G",
     "SegmentIndex",
     "SondeInfo",
     "build_samples",
     "chute_diameter",
     "smoothed_derivative",
+    "sonde_meta",
     "sonde_samples",
     "sutherland_mu",
 ]
@@ -108,6 +110,13 @@ class SondeInfo:
     n: int
     z_top_m: float
     t_first_s: float
+    meta: dict = field(default_factory=dict)   # the grouping labels (GROUP_KEYS) from the file
+
+    def group_label(self, key: str) -> str:
+        """The sonde's group under ``key`` (one of ``GROUP_KEYS``: the file's ``Flight``
+        attribute, else its launch date; the launch date; the platform; the project; the
+        sonde lot: model and revision, else the type), '' where the file says nothing."""
+        return str(self.meta.get(key, "") or "")
 
     @property
     def type_label(self) -> str:
@@ -122,6 +131,20 @@ class SondeInfo:
                for k, v in self.__dict__.items()}
         out["type_label"] = self.type_label
         return out
+
+
+#: What a batch can be grouped by (``EffectSettings.group_by``; ``drag_scale_by_group``).
+GROUP_KEYS = ("flight", "date", "platform", "project", "lot")
+
+
+def sonde_meta(attrs: dict, type_label: str = "") -> dict:
+    """The grouping labels of one sonde from its file's attributes (readers' layout)."""
+    date = str(attrs.get("launch_time", "") or "")[:10].replace("-", "")
+    lot = " ".join(str(attrs.get(k, "") or "") for k in ("SondeModel", "sonde_rev")).strip()
+    return {"flight": str(attrs.get("flight", "") or "") or date, "date": date,
+            "platform": str(attrs.get("platform", "") or ""),
+            "project": str(attrs.get("project", "") or ""),
+            "lot": lot or type_label}
 
 
 _ARRAYS = ("sonde", "t", "z", "p", "T", "rh", "vz", "az", "rho_dry", "rho_moist", "rho_isa",
@@ -217,6 +240,17 @@ class FallSamples:
                 c[i.type_label] = c.get(i.type_label, 0) + 1
         return dict(sorted(c.items(), key=lambda kv: (-kv[1], kv[0])))
 
+    def group_counts(self, key: str) -> dict[str, int]:
+        """Sondes per group under ``key`` (``SondeInfo.group_label``), most common first
+        (ties by name); sondes whose files name no group are left out."""
+        present = {int(s) for s in self.sonde_ids}
+        c: dict[str, int] = {}
+        for i in self.sondes:
+            g = i.group_label(key)
+            if i.index in present and g:
+                c[g] = c.get(g, 0) + 1
+        return dict(sorted(c.items(), key=lambda kv: (-kv[1], kv[0])))
+
     def sonde_slices(self) -> dict[int, np.ndarray]:
         """sonde index -> sample indices (in time order)."""
         out: dict[int, np.ndarray] = {}
@@ -307,7 +341,8 @@ def build_samples(datasets, settings: FeatureSettings = FeatureSettings()):
         infos.append(SondeInfo(index=k, sonde_id=str(a.get("sonde_id", "")), source_file=src,
                                sonde_type=str(a.get("sonde_type", "")), mass_kg=m,
                                chute_area_m2=area, drag_coef=cd, n=n,
-                               z_top_m=float(np.max(s["z"])), t_first_s=float(s["t"][0])))
+                               z_top_m=float(np.max(s["z"])), t_first_s=float(s["t"][0]),
+                               meta=sonde_meta(a, str(a.get("sonde_type", "")))))
     if not parts:
         empty = {k: np.zeros(0) for k in _ARRAYS}
         for k in ("sonde", "block", "seg"):

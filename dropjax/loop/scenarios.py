@@ -16,7 +16,7 @@ import numpy as np
 from ..constants import SONDES
 from ..io.synthetic import true_w, write_synthetic_set
 
-__all__ = ["SCENARIOS", "Scenario", "recovered", "write_scenario"]
+__all__ = ["BLIND", "SCENARIOS", "Scenario", "recovered", "write_scenario"]
 
 RD41 = {"mass_kg": SONDES["RD41"]["mass"], "chute_area_m2": SONDES["RD41"]["area"]}
 MINI = {"mass_kg": SONDES["mini"]["mass"], "chute_area_m2": SONDES["mini"]["area"]}
@@ -40,6 +40,7 @@ class Scenario:
     expected: tuple
     forbidden: tuple = ()
     truth: dict = field(default_factory=dict)
+    allowed: tuple = ()   # effects the final model may also hold (an equivalent description)
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -69,13 +70,50 @@ SCENARIOS: dict[str, Scenario] = {
                                                        ("control", None, _heavier(MINI, 1.15),
                                                         6, 3)),
         ("drag_scale_by_type",), ("vertical_air_motion",), {"c_mini_over_rd41": 1.15}),
+    # two mechanisms at once, and groups (issue 22)
+    "reynolds_plus_w": Scenario(
+        "RD41 and mini sondes, CD ~ Re^0.3 and w layers (0.5 m/s, 4 km)",
+        (("drag_vs_reynolds", REYNOLDS, {**RD41, "w_layers": {}}, 6, 3),
+         ("drag_vs_reynolds", REYNOLDS, {**MINI, "w_layers": {}}, 6, 3)),
+        ("drag_vs_reynolds", "vertical_air_motion"), (), {"beta": 0.3},
+        allowed=("drag_scale_by_type",)),
+    "heavier_plus_w": Scenario(
+        "every sonde 12 % heavier than its file says and w layers (0.5 m/s, 4 km)",
+        (("control", None, {**_heavier(RD41, 1.12), "w_layers": {}}, 8, 4),),
+        ("drag_scale", "vertical_air_motion"), (), {"c": 1.12}),
+    "flight_offset": Scenario(
+        "two flights; the sondes of one are 8 % heavier than their files say (another lot)",
+        (("control", None, {**RD41, "flight": "F1"}, 6, 2),
+         ("control", None, {**_heavier(RD41, 1.08), "flight": "F2"}, 6, 2)),
+        ("drag_scale_by_group",), ("vertical_air_motion", "sonde_drag_scatter"),
+        {"c_F2_over_F1": 1.08}, allowed=("drag_scale",)),
+    "mixed_drag_no_w": Scenario(
+        "RD41 and mini sondes, all 10 % heavier than their files say, no air motion",
+        (("control", None, _heavier(RD41, 1.10), 6, 3),
+         ("control", None, _heavier(MINI, 1.10), 6, 3)),
+        ("drag_scale",), ("vertical_air_motion",), {"c": 1.10}),
+}
+
+#: Batches with effects that NO candidate has (the blind tests of docs/loop.md 7.6): what the
+#: loop says about them, not a right answer it must give. ``expected`` is empty; ``forbidden``
+#: lists the confident wrong mechanisms.
+BLIND: dict[str, Scenario] = {
+    "cd_grows_in_time": Scenario(
+        "CD grows 10 % per 10 min after release (no candidate has it)",
+        (("control", None, {**RD41, "cd_growth_per_s": 1.0 / 6000.0}, 10, 4),), (),
+        ("vertical_air_motion",)),
+    "w_differs_by_flight": Scenario(
+        "air motion that differs between two flights (w layers +0.5 / -0.5 m/s), no drag error",
+        (("control", None, {**RD41, "flight": "F1", "w_layers": {"amplitude": 0.5}}, 6, 2),
+         ("control", None, {**RD41, "flight": "F2", "w_layers": {"amplitude": -0.5}}, 6, 2)),
+        (), ("drag_scale", "drag_vs_reynolds", "drag_scale_by_group")),
 }
 
 
 def write_scenario(name: str, root, seed: int = 1) -> tuple[Path, Path]:
     """Write scenario ``name`` under ``root`` (``fit/`` and ``hold/``); seeds ``seed`` (fit)
     and ``seed + 1000`` (held out). **Returns:** ``(fit folder, held-out folder)``."""
-    sc = SCENARIOS[name]
+    sc = SCENARIOS.get(name) or BLIND[name]
     root = Path(root)
     for k, (effect, params, sonde, n_fit, n_hold) in enumerate(sc.groups):
         # file names are launch times of the day: indices stay below 150
@@ -90,14 +128,25 @@ def recovered(name: str, result) -> dict:
     """What the loop recovered of scenario ``name``'s hidden parameters (``result``: a
     ``run.LoopResult``), against the truth: the w profile's largest error over the layers
     that three or more fitting sondes cross, the per-sonde scatter's SD, the drag laws."""
-    sc = SCENARIOS[name]
+    sc = SCENARIOS.get(name) or BLIND[name]
     out = {}
     fm = result.report["final_model"]["effects"]
-    if any(g[0] == "vertical_air_motion" for g in sc.groups):
+    if any(g[0] == "vertical_air_motion" or "w_layers" in g[2] for g in sc.groups):
         wp = result.report["w_profile"]
         z, w, n = (np.asarray(wp[k], float) for k in ("z_m", "w_ms", "n_sondes"))
         ok = n >= 3
-        out["w_max_abs_err_ms"] = float(np.max(np.abs(w[ok] - true_w(z[ok], "vertical_air_motion"))))
+        err = np.abs(w - true_w(z, "vertical_air_motion"))
+        out["w_max_abs_err_ms"] = float(np.max(err[ok]))
+        out["w_max_abs_err_all_sondes_ms"] = float(np.max(err[n == n.max()]))
+    elif "vertical_air_motion" in sc.forbidden:  # no air motion: how far the w profile strays
+        wp = result.report["w_profile"]
+        w, se, n = (np.asarray(wp[k], float) for k in ("w_ms", "se_ms", "n_sondes"))
+        ok = (n >= 3) & np.isfinite(w)
+        out["w_max_abs_ms"] = float(np.max(np.abs(w[ok]))) if ok.any() else None
+        out["w_max_abs_over_se"] = float(np.max(np.abs(w[ok]) / np.maximum(se[ok], 1e-9))) \
+            if ok.any() else None
+    if "drag_scale_by_group" in fm:
+        out["group_factors"] = fm["drag_scale_by_group"]["factor_on_m_over_cd_a"]
     if "sonde_drag_scatter" in fm:
         sd = next((g[1] or {}).get("sd", 0.04) for g in sc.groups)
         out["q_sd"] = fm["sonde_drag_scatter"]["q_sd"]

@@ -31,8 +31,10 @@ import numpy as np
 from .. import progress
 from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
 from .effects import EFFECTS, Model, predict
+from .effects.motion import layer_mean_scatter
 from .features import FallSamples
 from .fit import fit_model, predict_heldout
+from .predictive import predictive_check
 from .report import drag_by_height, mean_finite, rms_finite, w_profile
 from .settings import LoopError, LoopSettings
 
@@ -79,6 +81,26 @@ def _candidate_entry(name, model, cur: CVResult, cand: CVResult | None, crit, no
     return e
 
 
+def implausible(model: Model, S: FallSamples) -> str:
+    """Why ``model``'s fitted values are not physical ('' when they are): the first
+    ``Effect.implausible`` reason of its effects."""
+    for e in model.effect_objects():
+        why = e.implausible(model, S)
+        if why:
+            return f"{e.name}: {why}"
+    return ""
+
+
+def cv_implausible(cv: CVResult) -> str:
+    """``implausible`` of a cross-validation's fold fits (each on its training sondes): the
+    reason of the first fold whose fit is not physical, '' when none."""
+    for (train, _, _), m in zip(cv.folds.items, cv.fits):
+        why = implausible(m, train)
+        if why:
+            return why
+    return ""
+
+
 def _choose(entries, cands: dict, crit) -> str | None:
     """The effect to add (one-SE rule among the significant mean effects, else the variance
     effect of the largest z, else the best significant noise effect), or None."""
@@ -94,7 +116,7 @@ def _choose(entries, cands: dict, crit) -> str | None:
             g, se = gain(cands[e["name"]], cands[best["name"]], "mse")
             if e is best or g <= se:
                 pool.append(e)
-        return min(pool, key=lambda e: (e["n_params"], -e["score_gain"]))["name"]
+        return min(pool, key=lambda e: (e["n_params"], "pair" in e, -e["score_gain"]))["name"]
     var_sig = [e for e in entries if e.get("significant") and e["role"] == "variance"]
     if var_sig:
         return max(var_sig, key=lambda e: e["variance_test"]["z"])["name"]
@@ -127,11 +149,17 @@ def _setup(S: FallSamples, H: FallSamples | None, settings: LoopSettings):
     folds and the parameter-count context ``(n_sondes, median windows per sonde)``."""
     z_top = max(float(np.max(S.z)), float(np.max(H.z)) if H is not None and H.n else 0.0)
     t_first = float(np.median([i.t_first_s for i in S.sondes if i.index in set(S.sonde_ids)]))
+    groups = S.group_counts(settings.effects.group_by)
     est = dataclasses.replace(settings.effects, z_top_m=float(
         np.ceil((z_top + 1.0) / settings.effects.layer_m) * settings.effects.layer_m),
-        transient_t0_s=t_first, sonde_types=tuple(S.type_counts()))
+        transient_t0_s=t_first, sonde_types=tuple(S.type_counts()),
+        sonde_groups=tuple(groups), sonde_group_counts=tuple(groups.values()),
+        w_prior_flights=max(1, len(S.group_counts("flight"))))
     baseline = Model(settings=est, base_density=settings.base_density,
                      density=settings.base_density)
+    if est.w_data_sd_ms is None:  # the data's precision against the w prior, from the baseline
+        sd = layer_mean_scatter(S, S.meas - predict(baseline, S), est)
+        baseline.settings = est = dataclasses.replace(est, w_data_sd_ms=sd)
     crit = settings.criterion
     folds = Folds(S, make_folds(S, crit.folds, crit.seed))
     counts = (len(S.sonde_ids), float(np.median([
@@ -151,9 +179,66 @@ def _candidates(settings, current, cur_cv, folds, counts, step=0):
             continue
         cv = cross_validate(folds, [f.with_effect(name) for f in cur_cv.fits])
         cands[name] = cv
-        entries.append(_candidate_entry(name, current, cur_cv, cv, crit, counts=counts,
-                                        S=folds.S))
+        entry = _candidate_entry(name, current, cur_cv, cv, crit, counts=counts, S=folds.S)
+        why = cv_implausible(cv)
+        if why:
+            entry.update(significant=False, status="implausible", implausible=why)
+        entries.append(entry)
+    if crit.pairs:
+        _pair_candidates(settings, current, cur_cv, folds, counts, entries, cands, step)
     return entries, cands
+
+
+#: The roles of the effects that are also tried two at a time (``CriterionSettings.pairs``).
+PAIR_ROLES = ("fall_speed",)
+PAIR_SEP = "+"
+
+
+def names_of(chosen: str) -> list[str]:
+    """The effects of a chosen candidate (one name, or a pair ``'a+b'``)."""
+    return chosen.split(PAIR_SEP)
+
+
+def _pair_candidates(settings, current, cur_cv, folds, counts, entries, cands, step):
+    """Two drag effects added at once, for the pairs that apply (each on its own first, the
+    second to the model with the first): their entries (role 'fall_speed', the parameters of
+    both) and CVs, added to ``entries`` and ``cands``."""
+    crit = settings.criterion
+    names = [n for n in settings.candidates if EFFECTS[n].role in PAIR_ROLES
+             and EFFECTS[n].applicable(current)[0]]
+    def n_shared(m, n):
+        return EFFECTS[n].param_counts(m, counts[1])[0]
+
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            with_a = current.with_effect(a)
+            if not EFFECTS[b].applicable(with_a)[0]:
+                continue
+            # a pair that one of its effects nests (drag_scale + drag_vs_reynolds is the
+            # Reynolds law with its own scale) is that effect, not a pair
+            n_pair = n_shared(current, a) + n_shared(with_a, b)
+            if n_pair > max(n_shared(current, a), n_shared(current, b)):
+                pairs.append((a, b))
+    for a, b in progress.track(pairs, desc=f"loop step {step} (pairs)", unit="pair"):
+        name = f"{a}{PAIR_SEP}{b}"
+        cv = cross_validate(folds, [f.with_effect(a).with_effect(b) for f in cur_cv.fits])
+        cands[name] = cv
+        g, se = gain(cur_cv, cv, "mse")
+        ng, nse = gain(cur_cv, cv, "nll")
+        both = current.with_effect(a).with_effect(b)
+        n_sh = sum(EFFECTS[n].param_counts(both, counts[1])[0] for n in (a, b))
+        sig = bool(g > crit.z * se and g > crit.min_rel_gain)
+        e = {"name": name, "role": "fall_speed", "pair": [a, b], "n_shared_params": n_sh,
+             "n_local_params_per_sonde": 0.0, "n_params": n_sh, "cv_score": score(cv),
+             "score_gain": g, "score_gain_se": se, "z_score": _z(g, se), "cv_mse": cv.mse,
+             "cv_rms_ms": cv.rms, "criterion": "held-out mean over sondes of log MSE",
+             "cv_nll": cv.mean_nll, "nll_gain": ng, "nll_gain_se": nse,
+             "significant": sig, "status": "significant" if sig else "not_significant"}
+        why = cv_implausible(cv)
+        if why:
+            e.update(significant=False, status="implausible", implausible=why)
+        entries.append(e)
 
 
 def _step_line(step, cur_cv: CVResult, entries) -> str:
@@ -170,7 +255,9 @@ def _step_record(step, chosen, entries, current, new, cur_cv, new_cv, S, crit, h
     """The report of a step that added ``chosen`` (``heldout(model, cv)``: held-out RMS)."""
     e_ch = next(e for e in entries if e["name"] == chosen)
     return {
-        "step": step, "effect": chosen, "params": new.params_report(chosen),
+        "step": step, "effect": chosen,
+        "params": (new.params_report(chosen) if PAIR_SEP not in chosen else
+                   {n: new.params_report(n) for n in names_of(chosen)}),
         "criterion": {"kind": e_ch["criterion"], "cv_score_before": score(cur_cv),
                       "cv_score_after": score(new_cv), "score_gain": e_ch["score_gain"],
                       "score_gain_se": e_ch["score_gain_se"], "z_score": e_ch["z_score"],
@@ -187,6 +274,113 @@ def _step_record(step, chosen, entries, current, new, cur_cv, new_cv, S, crit, h
         "heldout": eval_name,
         "candidates": entries,
     }
+
+
+def _simpler_test(name: str, simpler: str, cur_cv: CVResult, folds, crit) -> dict:
+    """Whether ``name`` earns its place over the nested, simpler ``simpler`` (the Reynolds law
+    over a plain scale: beta = 0), by the backward step's rule."""
+    alt_cv = cross_validate(folds, [f.rebuilt(swap=(name, simpler)) for f in cur_cv.fits])
+    g, se = gain(alt_cv, cur_cv, "mse")
+    why = cv_implausible(alt_cv)
+    keep = bool(g > crit.z_remove * se and g > crit.min_rel_gain) or bool(why)
+    return {"name": name, "replace_by": simpler, "score_gain_of_keeping": g, "se": se,
+            "z": _z(g, se), "earns_its_place": keep, "cv": alt_cv,
+            **({"without_it_implausible": why} if why else {})}
+
+
+def _backward(current: Model, cur_cv: CVResult, folds, crit, S, just_added: str, step: int,
+              log) -> tuple[dict | None, Model, CVResult]:
+    """The backward half of a stepwise step: every earlier mean effect of ``current`` (not
+    ``just_added``, not per-sonde or noise effects) refitted out of the model and
+    cross-validated; the one that earns its place least is removed when keeping it is no
+    longer significant (gain of keeping it <= ``z_remove`` SE or <= ``min_rel_gain``), unless
+    what is left without it is not physical (``implausible``). Returns
+    ``(record or None, model, cv)``."""
+    tests = []
+    for name in current.effects:
+        eff = EFFECTS[name]
+        if eff.role in ("noise", "variance") or eff.local:
+            continue
+        if eff.simpler and eff.simpler not in current.effects:
+            tests.append(_simpler_test(name, eff.simpler, cur_cv, folds, crit))
+        if name in names_of(just_added):  # not taken out again at once
+            continue
+        inits = [f.without_effect(name) for f in cur_cv.fits]
+        if any(m is None for m in inits):
+            continue
+        alt_cv = cross_validate(folds, inits)
+        g, se = gain(alt_cv, cur_cv, "mse")    # > 0: the model with it is better
+        why = cv_implausible(alt_cv)           # without it, what is left is not physical
+        keep = bool(g > crit.z_remove * se and g > crit.min_rel_gain) or bool(why)
+        tests.append({"name": name, "score_gain_of_keeping": g, "se": se, "z": _z(g, se),
+                      "earns_its_place": keep, "cv": alt_cv,
+                      **({"without_it_implausible": why} if why else {})})
+    drop = [t for t in tests if not t["earns_its_place"]]
+    entries = [{k: v for k, v in t.items() if k != "cv"} for t in tests]
+    for t in tests:
+        if t.get("without_it_implausible"):
+            log(f"  kept {t['name']}: without it, {t['without_it_implausible']}")
+    if not drop:
+        return None, current, cur_cv
+    worst = min(drop, key=lambda t: t["score_gain_of_keeping"])
+    reduced = current.without_effect(worst["name"])
+    if worst.get("replace_by"):
+        reduced = current.rebuilt(swap=(worst["name"], worst["replace_by"]))
+    reduced = fit_model(reduced, S)
+    how = f" (by {worst['replace_by']}, nested and simpler)" if worst.get("replace_by") else ""
+    log(f"  removed {worst['name']}{how}: keeping it gains "
+        f"{worst['score_gain_of_keeping']:+.4f} +- {worst['se']:.4f} once {just_added} is in")
+    rec = {"step": step, "effect": None, "removed": worst["name"],
+           "replaced_by": worst.get("replace_by"),
+           "reason": f"no longer earns its place once {just_added} is in (gain of keeping it "
+                     f"{worst['score_gain_of_keeping']:+.4f} +- {worst['se']:.4f})",
+           "backward_tests": entries,
+           "rms_fit_before_ms": rms_finite(S.meas - predict(current, S)),
+           "rms_fit_after_ms": rms_finite(S.meas - predict(reduced, S)),
+           "rms_cv_before_ms": cur_cv.rms, "rms_cv_after_ms": worst["cv"].rms}
+    return rec, reduced, worst["cv"]
+
+
+def _alternatives(history, current: Model, cur_cv: CVResult, folds, crit, S, log) -> list:
+    """Explanations the data cannot tell from the final model's. For each effect X of the
+    final model, every candidate Y of the step that added X which X did not beat by 2 paired
+    SEs there, and which is not in the final model: the final model with X replaced by Y,
+    refitted and cross-validated. Kept (and logged) when it is physical (``implausible``)
+    and the final model does not beat it by 2 paired SEs either: the data cannot tell X from
+    Y, and the report says so with both."""
+    out = []
+    for chosen, entries, cands in history:
+        if chosen not in current.effects or chosen not in cands or \
+                EFFECTS[chosen].role in ("noise", "variance"):
+            continue
+        for e in entries:
+            y = e["name"]
+            if PAIR_SEP in y or y == chosen or y in current.effects or y not in cands or \
+                    e.get("status") == "implausible" or EFFECTS[y].role in ("noise", "variance"):
+                continue
+            g, se = gain(cands[y], cands[chosen], "mse")   # > 0: X was better there
+            if not (g <= 2.0 * se) or not (e.get("score_gain") or 0.0) > crit.min_rel_gain:
+                continue
+            inits = []
+            for f in cur_cv.fits:
+                m = f.without_effect(chosen)
+                ok = m is not None and EFFECTS[y].applicable(m)[0]
+                inits.append(m.with_effect(y) if ok else None)
+            if any(m is None for m in inits):
+                continue
+            alt_cv = cross_validate(folds, inits)
+            why = cv_implausible(alt_cv)
+            g2, se2 = gain(alt_cv, cur_cv, "mse")          # > 0: the final model is better
+            if why or g2 > 2.0 * se2:
+                continue
+            alt = fit_model(current.without_effect(chosen).with_effect(y), S)
+            out.append({"replace": chosen, "by": y, "score_gain_of_final": g2, "se": se2,
+                        "cv_rms_ms": alt_cv.rms, "final_cv_rms_ms": cur_cv.rms,
+                        "effects": list(alt.effects), "params": alt.params_report(y)})
+            log(f"the data cannot tell {chosen} from {y}: the final model with {y} instead "
+                f"scores {-g2:+.4f} +- {se2:.4f} against it (CV RMS {alt_cv.rms:.3f} vs "
+                f"{cur_cv.rms:.3f} m/s); both are in the report (alternatives)")
+    return out
 
 
 def _ablations(current: Model, cur_cv: CVResult, folds, crit, log) -> dict:
@@ -245,9 +439,15 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
     def heldout(model, cv: CVResult):
         return eval_rms(model, H) if eval_name == "holdout" else cv.rms
 
+    removed: set[str] = set()
+    history = []   # (chosen, entries, candidate CVs) of every step that added an effect
     for step in range(1, crit.max_steps + 1):
         entries, cands = _candidates(settings, current, cur_cv, folds, counts, step)
-        chosen = _choose(entries, cands, crit)
+        for e in entries:  # a removed effect does not come back (no cycling)
+            if e["name"] in removed and e.get("significant"):
+                e.update(significant=False, status="not_applicable",
+                         note="removed in a backward step")
+        chosen = _choose(entries, {k: v for k, v in cands.items() if k not in removed}, crit)
         log(_step_line(step, cur_cv, entries))
         if chosen is None:
             steps.append({"step": step, "effect": None, "candidates": entries,
@@ -255,30 +455,55 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
                           "stopped": "no candidate is significant"})
             break
         new_cv = cands[chosen]
-        new = fit_model(current.with_effect(chosen), S)
+        history.append((chosen, entries, cands))
+        grown = current
+        for n in names_of(chosen):
+            grown = grown.with_effect(n)
+        new = fit_model(grown, S)
         rec = _step_record(step, chosen, entries, current, new, cur_cv, new_cv, S, crit,
                            heldout, eval_name)
         steps.append(rec)
         log(f"  added {chosen}: {rec['params']}")
         current, cur_cv = new, new_cv
+        back, current, cur_cv = _backward(current, cur_cv, folds, crit, S, chosen, step, log)
+        if back is not None:
+            back["rms_heldout_after_ms"] = heldout(current, cur_cv)
+            rec["backward"] = back
+            removed.add(back["removed"])
+        elif EFFECTS[names_of(chosen)[0]].role not in ("noise", "variance"):
+            rec["backward"] = {"removed": None, "note": "every earlier effect still earns its "
+                               "place"}
     else:
         steps.append({"step": crit.max_steps + 1, "effect": None, "candidates": [],
                       "stopped": f"max_steps = {crit.max_steps} reached"})
     ablation = _ablations(current, cur_cv, folds, crit, log)
     core = _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts)
     core.update(ablation)
+    core["alternatives"] = _alternatives(history, current, cur_cv, folds, crit, S, log)
+    core["predictive_check"] = predictive_check(
+        current, S, cur_cv, H, predict_shared_only(current, H) if H is not None and H.n
+        else None)
+    pc = core["predictive_check"].get("heldout")
+    if pc and pc["n_band_means"]:
+        log(f"predictive check ({', '.join(pc['intervals_used'])} intervals, 1 km band means "
+            f"of {pc['n_band_means']} held-out sonde-bands): {pc['share_inside_68']:.0%} "
+            f"inside 68 %, {pc['share_inside_95']:.0%} inside 95 %")
     core["loop_seconds"] = time.perf_counter() - t0
     return core, current, baseline, cur_cv
 
 
 def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
     """The report's summary of a finished selection (before/after numbers, final model)."""
-    added = [s["effect"] for s in steps if s.get("effect")]
+    added = [n for s in steps if s.get("effect") for n in names_of(s["effect"])]
+    removed = [s["backward"]["removed"] for s in steps
+               if (s.get("backward") or {}).get("removed")]
     base_cv_rms = steps[0].get("rms_cv_before_ms") if added else cur_cv.rms
     hold = eval_name == "holdout"
     return {
         "steps": steps,
         "effects_added": added,
+        "effects_removed": removed,
+        "final_effects": list(current.effects),
         "final_model": {"density": current.density, "effects": {
             n: current.params_report(n) for n in current.effects},
             "noise": current.noise, "n_params": current.n_params(*counts)},

@@ -27,6 +27,10 @@ class CriterionSettings:
     one_se: bool = True
     seed: int = 0
     max_steps: int = 10
+    z_remove: float = 1.0        # backward step: an effect stays while keeping it gains more
+    #   than z_remove SE (below the z to enter: the usual hysteresis against cycling)
+    pairs: bool = True           # also try two drag effects added together (an interaction:
+    #   a Reynolds law and a law per type may each fail alone and win together)
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,18 @@ class LoopSettings:
         if not 0 < self.effects.layer_m <= 500:
             errs.append(f"effects.layer_m = {self.effects.layer_m}: must be in (0, 500] m "
                         "(the w_profile grid is at most 500 m)")
+        e = self.effects
+        for key, v, lo_, hi_ in (("effects.w_prior.sd_ms", e.w_prior_sd_ms, 1e-3, 5.0),
+                                 ("effects.w_prior.surface_m", e.w_prior_surface_m, 1.0, 2e4),
+                                 ("effects.w_prior.length_m", e.w_prior_length_m, 10.0, 1e5),
+                                 ("effects.w_prior.column_mean_sd_ms",
+                                  e.w_prior_column_mean_sd_ms, 1e-3, 5.0),
+                                 ("effects.w_prior.max_z", e.w_prior_max_z, 0.5, 1e3)):
+            if not lo_ <= v <= hi_:
+                errs.append(f"{key} = {v}: must be in [{lo_:g}, {hi_:g}]")
+        if e.w_data_sd_ms is not None and not 1e-3 <= e.w_data_sd_ms <= 5.0:
+            errs.append(f"effects.w_prior.data_sd_ms = {e.w_data_sd_ms}: must be 'auto' or in "
+                        "[0.001, 5] m/s")
         if self.effects.loss not in ("l2", "huber"):
             errs.append(f"fit.loss = {self.effects.loss!r}: choose 'auto', 'l2' or 'huber'")
         if not self.effects.huber_k > 0:
@@ -60,6 +76,9 @@ class LoopSettings:
             errs.append(f"criterion.folds = {self.criterion.folds}: need at least 2")
         if self.criterion.z < 0:
             errs.append(f"criterion.z = {self.criterion.z}: must be >= 0")
+        if not 0 <= self.criterion.z_remove <= max(self.criterion.z, 0):
+            errs.append(f"criterion.z_remove = {self.criterion.z_remove}: must be in [0, "
+                        f"criterion.z] (an effect must be easier to keep than to add)")
         if self.effects.re_ref <= 0:
             errs.append(f"effects.re_ref = {self.effects.re_ref}: must be > 0")
         lo, hi = self.effects.pendulum_band_hz

@@ -8,6 +8,7 @@ from .base import Effect, EffectSettings, layer_index, window_index
 from .density import AirDensity, Humidity
 from .drag import (
     DragScale,
+    DragScaleByGroup,
     DragScaleByType,
     DragVsReynolds,
     SondeDragScatter,
@@ -24,6 +25,7 @@ __all__ = [
     "EFFECT_NAMES",
     "AirDensity",
     "DragScale",
+    "DragScaleByGroup",
     "DragScaleByType",
     "DragVsReynolds",
     "Effect",

@@ -40,7 +40,23 @@ class EffectSettings:
     layer_m: float = 500.0          # vertical_air_motion layer depth (the w_profile grid)
     z_top_m: float = 15000.0        # top of the layer grid (set from the fitting data)
     re_ref: float = 2.0e5           # drag_vs_reynolds reference Reynolds number
-    w_ridge: float = 1e-4           # ridge on the layer w (fraction of the data weight)
+    # the prior of vertical_air_motion's batch-mean w(z) (what a meteorologist knows; Matern-3/2
+    # Gaussian process over the layer centres, docs/loop.md sec. 4): w = 0 at the sea surface,
+    # its SD rising as 1 - exp(-z / w_prior_surface_m) to w_prior_sd_ms aloft, correlated over
+    # w_prior_length_m in height. A drag error (a fall-speed factor, nonzero at the surface,
+    # growing with V aloft) is then not absorbed by w layers when a drag effect is in the model.
+    w_prior_sd_ms: float = 0.3      # m/s: one flight's mean w aloft (over F independent flights
+    #                                 the batch mean has SD w_prior_sd_ms / sqrt(F))
+    w_prior_flights: int = 1        # independent flights in the batch (set by the loop)
+    w_prior_surface_m: float = 1000.0   # m: w vanishes at the surface, rising over this height
+    w_prior_length_m: float = 1000.0    # m: correlation length of w in height (smoothness)
+    w_prior_column_mean_sd_ms: float = 0.05  # m/s: the column mean of the batch-mean w
+    w_prior_max_z: float = 3.0      # a fitted w whose column mean (or surface layer) is more
+    #                                 than this many prior SDs from 0 is not accepted
+    w_data_sd_ms: float | None = None   # m/s: SD of one sonde's layer-mean residual about the
+    #                                 batch mean (the data's precision against the prior); None:
+    #                                 estimated by the loop from its baseline residual (0.3 m/s
+    #                                 where no loop sets it)
     transient_taus_s: tuple = (2.0, 8.0, 30.0)   # release_transient multi-start of tau
     transient_tau_max_s: float = 60.0  # upper bound of tau: a transient, not a height trend
     transient_t0_s: float = 0.0     # A is the transient at this time since release (set by the
@@ -52,6 +68,10 @@ class EffectSettings:
     g_eff_min: float = 0.05         # g + z'' clipped at this fraction of g
     sonde_types: tuple = ()         # sonde types of the fitting data, most common first (set
     #                                 by the loop; drag_scale_by_type's reference is the first)
+    group_by: str = "flight"        # drag_scale_by_group's grouping (features.GROUP_KEYS)
+    sonde_groups: tuple = ()        # groups of the fitting data, most common first (set by the
+    #                                 loop; the first is drag_scale_by_group's reference)
+    sonde_group_counts: tuple = ()  # sondes per group, in the order of sonde_groups
     loss: str = "l2"                # l2 | huber: the fit's loss (huber: Huber's M-estimate)
     huber_k: float = 1.345          # Huber's threshold in robust SDs (1.4826 MAD) of the residual
 
@@ -93,6 +113,8 @@ class Effect(abc.ABC):
     local_kind: ClassVar[str | None] = None
     steady: ClassVar[bool] = True
     has_ablation: ClassVar[bool] = False
+    simpler: ClassVar[str | None] = None  # the nested effect with fewer parameters the
+    #                                       backward step tries in its place
     ablation_label_key: ClassVar[str] = "variant"   # report keys of an ablation entry
     ablation_gain_key: ClassVar[str] = "score_gain_of_effect"
 
@@ -215,6 +237,13 @@ class Effect(abc.ABC):
         """``{label: edit}`` for an effect that is in the baseline: each ``edit(m)`` removes it
         from a copy of a fitted model in a different way (``has_ablation`` effects)."""
         return {}
+
+    def implausible(self, model: Model, S: FallSamples) -> str:
+        """Why the effect's fitted values in ``model`` (fitted to ``S``) are not physical
+        under what is known a priori ('' when they are): a model holding such values is not
+        accepted, however well it fits (``vertical_air_motion``: a column-mean w of -1 m/s is a
+        drag error in disguise, not air motion)."""
+        return ""
 
     def variance_test(self, model: Model, S: FallSamples) -> dict | None:
         """A 'variance' effect: the test of its between-sonde variance on ``S`` given

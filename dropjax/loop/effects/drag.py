@@ -21,8 +21,8 @@ import numpy as np
 from ... import fall
 from .base import Effect
 
-__all__ = ["DragScale", "DragScaleByType", "DragVsReynolds", "SondeDragScatter",
-           "VerticalAcceleration", "halves", "n_sonde_slots", "split_half_variance",
+__all__ = ["DragScale", "DragScaleByGroup", "DragScaleByType", "DragVsReynolds", "SondeDragScatter",
+           "VerticalAcceleration", "group_index", "halves", "n_sonde_slots", "split_half_variance",
            "type_index"]
 
 LOG_SCALE_BOUND = 1.5  # |log c|, |log k|, |beta| <= 1.5
@@ -75,6 +75,7 @@ class DragVsReynolds(Effect):
     name = "drag_vs_reynolds"
     role = "fall_speed"
     description = "CD = CD_file / k (Re/Re_ref)^beta, Re = rho V d / mu(T) (Sutherland)"
+    simpler = "drag_scale"   # beta = 0
 
     def shared_names(self, model) -> list[str]:
         return ["beta"] if model.has(DragScale.name) else ["log_k", "beta"]
@@ -139,6 +140,73 @@ class DragScaleByType(Effect):
         out["reference_type"] = types[0] if types else None
         out["factor_on_m_over_cd_a"] = {t: float(np.exp(v)) for t, v in
                                         zip(types[1:], model.shared.get(self.name, []))}
+        return out
+
+
+def group_index(S, groups, key: str) -> np.ndarray:
+    """The index into ``groups`` of each sample's sonde group (``SondeInfo.group_label``);
+    -1 for a group that is not in ``groups`` (a flight the fitting data lack)."""
+    per_sonde = np.array([groups.index(g) if (g := i.group_label(key)) in groups else -1
+                          for i in S.sondes] or [-1], dtype=int)
+    return per_sonde[S.sonde]
+
+
+@final
+class DragScaleByGroup(Effect):
+    """A drag-law offset per group of sondes (``group_by``: flight, launch date, platform,
+    project or sonde lot, read from the files): a log-scale on m / (CD A) for every group of
+    the fitting data but the most common (the reference: the shared law is its law), so it
+    nests no shared scale. A sonde of a group the fitting data lack (a new flight) gets the
+    sonde-weighted mean offset of the fitted groups; the groups' scatter about it is reported
+    (``between_group_sd_log``) for the prediction of a new flight."""
+
+    name = "drag_scale_by_group"
+    role = "fall_speed"
+    description = ("a log-scale on m/(CD A) per group of sondes (flight, platform, lot) beyond "
+                   "the most common one: the groups' offsets of the drag law")
+
+    def why_not(self, model) -> str:
+        st = model.settings
+        if len(st.sonde_groups) < 2:
+            return f"one {st.group_by} in the fitting data"
+        return ""
+
+    def shared_names(self, model) -> list[str]:
+        return [f"log_c_{g}" for g in model.settings.sonde_groups[1:]]
+
+    def bounds(self, model):
+        return _symmetric_bounds(len(self.shared_names(model)), LOG_SCALE_BOUND)
+
+    def offsets(self, model) -> np.ndarray:
+        """The log-offset of every group (the reference's 0 first)."""
+        return np.concatenate([[0.0], model.shared.get(self.name, np.zeros(0))])
+
+    def new_group_offset(self, model) -> float:
+        """The log-offset of a group never seen: the sonde-weighted mean of the groups'."""
+        off = self.offsets(model)
+        w = np.asarray(model.settings.sonde_group_counts or np.ones(off.size), float)
+        return float(np.sum(w * off) / np.sum(w)) if off.size == w.size else 0.0
+
+    def log_k(self, model, S, log_k):
+        st = model.settings
+        gi = group_index(S, list(st.sonde_groups), st.group_by)
+        off = self.offsets(model)
+        return log_k + np.where(gi >= 0, off[np.maximum(gi, 0)], self.new_group_offset(model))
+
+    def params_report(self, model) -> dict:
+        out = self.shared_params_report(model)
+        st = model.settings
+        off = self.offsets(model)
+        w = np.asarray(st.sonde_group_counts or np.ones(off.size), float)
+        mean = self.new_group_offset(model)
+        out.update(group_by=st.group_by, reference_group=st.sonde_groups[0],
+                   factor_on_m_over_cd_a={g: float(np.exp(v))
+                                          for g, v in zip(st.sonde_groups, off)},
+                   sondes_per_group=dict(zip(st.sonde_groups, (int(x) for x in w))),
+                   new_group_log_offset=mean,
+                   between_group_sd_log=float(np.sqrt(np.sum(w * (off - mean) ** 2)
+                                                      / max(np.sum(w) - 1, 1)))
+                   if off.size > 1 else 0.0)
         return out
 
 

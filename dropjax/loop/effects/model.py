@@ -21,6 +21,7 @@ from .base import Effect, EffectSettings
 from .density import AirDensity, Humidity
 from .drag import (
     DragScale,
+    DragScaleByGroup,
     DragScaleByType,
     DragVsReynolds,
     SondeDragScatter,
@@ -34,6 +35,7 @@ __all__ = ["EFFECTS", "EFFECT_NAMES", "Model", "predict", "predict_parts", "sond
 
 EFFECTS: dict[str, Effect] = {e.name: e for e in (
     AirDensity(), Humidity(), DragScale(), DragVsReynolds(), DragScaleByType(),
+    DragScaleByGroup(),
     VerticalAirMotion(),
     VerticalAcceleration(), Pendulum(), ReleaseTransient(), GpsNoise(), SondeDragScatter())}
 EFFECT_NAMES = tuple(EFFECTS)
@@ -78,6 +80,37 @@ class Model:
         if shared.size:
             c.shared[name] = shared
         return c
+
+    def without_effect(self, name: str) -> Model | None:
+        """A copy without ``name``, the other effects kept in order with their fitted values
+        (a warm start), or None when another effect needs it (``Effect.why_not``: the
+        Reynolds law's scale once ``drag_scale`` is out)."""
+        return self.rebuilt(drop=name)
+
+    def rebuilt(self, settings: EffectSettings | None = None, drop: str | None = None,
+                swap: tuple[str, str] | None = None) -> Model | None:
+        """The model's effects (but ``drop``; ``swap = (a, b)``: b in a's place) added again
+        in order to a fresh baseline with ``settings`` (default: the model's), fitted values
+        kept where their shape still fits (a warm start); None when an effect no longer
+        applies."""
+        m = Model(settings=settings or self.settings, base_density=self.base_density,
+                  density=self.base_density)
+        for n in self.effects:
+            if swap is not None and n == swap[0]:
+                n = swap[1]
+            if n == drop:
+                continue
+            ok, _ = EFFECTS[n].applicable(m)
+            if not ok:
+                return None
+            m = m.with_effect(n)
+            if n in self.shared and m.shared.get(n, np.zeros(0)).shape == self.shared[n].shape:
+                m.shared[n] = np.array(self.shared[n], float)
+        for k in ("q", "pend_a", "pend_b", "pendulum_f"):
+            v = getattr(self, k)
+            setattr(m, k, np.array(v, float) if isinstance(v, np.ndarray) else v)
+        m.noise = dict(self.noise)
+        return m
 
     def has(self, name: str) -> bool:
         """Whether the effect ``name`` is in the model."""

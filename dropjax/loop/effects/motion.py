@@ -11,20 +11,76 @@ import numpy as np
 
 from .base import Effect, layer_index
 
-__all__ = ["LayerProjection", "ReleaseTransient", "VerticalAirMotion"]
+__all__ = ["LayerProjection", "ReleaseTransient", "VerticalAirMotion", "layer_mean_scatter",
+           "w_prior_covariance"]
+
+
+#: m/s, the SD of one sonde's 500 m layer-mean residual where the loop has not estimated it
+#: (the red background w of the synthetic falls, 0.2 m/s, plus a 2-3 % per-sonde drag scatter)
+W_DATA_SD_DEFAULT = 0.3
+
+
+def w_prior_covariance(st) -> np.ndarray:
+    """The prior covariance (m^2/s^2) of the batch-mean layer w (``EffectSettings.w_prior_*``):
+    Matern-3/2 correlation over ``w_prior_length_m`` between layer centres, SD
+    ``w_prior_sd_ms / sqrt(w_prior_flights) (1 - exp(-z / w_prior_surface_m))``: zero at the
+    sea surface, and smaller the more independent flights the batch averages over."""
+    e = st.layer_edges()
+    zc = 0.5 * (e[:-1] + e[1:])
+    sd_batch = st.w_prior_sd_ms / np.sqrt(max(st.w_prior_flights, 1))
+    sd = sd_batch * (1.0 - np.exp(-zc / max(st.w_prior_surface_m, 1e-9)))
+    d = np.sqrt(3.0) * np.abs(zc[:, None] - zc[None, :]) / max(st.w_prior_length_m, 1e-9)
+    return np.outer(sd, sd) * (1.0 + d) * np.exp(-d)
+
+
+def layer_mean_scatter(S, resid, st) -> float:
+    """The SD (m/s) of one sonde's layer-mean residual about the batch mean of its layer:
+    the median over the layers that three or more sondes cross (``W_DATA_SD_DEFAULT`` where
+    none does). The data's precision against the w prior (``EffectSettings.w_data_sd_ms``)."""
+    li = layer_index(S.z, st)
+    r = np.asarray(resid, float)
+    sds = []
+    for layer in np.unique(li):
+        sel = (li == layer) & np.isfinite(r)
+        sondes = S.sonde[sel]
+        ids = np.unique(sondes)
+        if ids.size < 3:
+            continue
+        means = np.array([r[sel][sondes == k].mean() for k in ids])
+        sds.append(np.std(means, ddof=1))
+    return float(np.median(sds)) if sds else W_DATA_SD_DEFAULT
 
 
 class LayerProjection:
-    """The layer w given the rest of the model: ridge-regularised layer means of the residual
-    (they enter linearly, so the nonlinear fit runs without them: variable projection)."""
+    """The layer w given the rest of the model: the posterior mean of the batch-mean layer w
+    under its Gaussian-process prior (``w_prior_covariance``, and a column mean of SD
+    ``w_prior_column_mean_sd_ms`` over the sampled layers) for the residual of the rest of
+    the model (w enters linearly, so the nonlinear fit runs without it: variable projection).
+
+    The least-squares loss is a sum over autocorrelated samples; it is put on the prior's
+    scale by kappa = ``w_data_sd_ms``^2 x (mean samples per sonde and layer): a layer crossed
+    by n sondes then weighs n / w_data_sd^2, one independent layer mean per sonde."""
 
     def __init__(self, name: str, model, S):
+        import scipy.linalg as sla
+
         st = model.settings
         self.name, self.model = name, model
         self.li = layer_index(S.z, st)
         self.n_l = st.n_layers()
         self.cnt = np.bincount(self.li, minlength=self.n_l).astype(float)
-        self.lam = st.w_ridge * S.n
+        cells = np.unique(np.asarray(S.sonde, np.int64) * (self.n_l + 1) + self.li).size
+        sd = st.w_data_sd_ms if st.w_data_sd_ms is not None else W_DATA_SD_DEFAULT
+        self.kappa = sd ** 2 * S.n / max(cells, 1)
+        K = w_prior_covariance(st)
+        K[np.diag_indices_from(K)] += 1e-6 * st.w_prior_sd_ms ** 2 + 1e-12
+        prec = np.linalg.inv(K)
+        # the column mean (over the sampled layers, weighted as the data are) is small: a
+        # batch-mean subsidence or ascent at every height is not meteorology (a few cm/s)
+        u = self.cnt / max(self.cnt.sum(), 1.0)
+        prec = 0.5 * (prec + prec.T) + np.outer(u, u) / st.w_prior_column_mean_sd_ms ** 2
+        self.prior_root = np.linalg.cholesky(self.kappa * prec)   # L L' = kappa K^-1
+        self.post = sla.cho_factor(np.diag(self.cnt) + self.kappa * prec)
         self.zero = np.zeros(self.n_l)
 
     def clear(self) -> None:
@@ -32,17 +88,26 @@ class LayerProjection:
         self.model.shared[self.name] = self.zero
 
     def solve(self, c):
-        """Set the optimal layer w for the residual ``c`` (model - measured, w cleared);
-        returns ``(c - w[layer], [sqrt(ridge) w])``."""
-        w = np.bincount(self.li, c, minlength=self.n_l) / (self.cnt + self.lam)
+        """Set the posterior-mean layer w for the residual ``c`` (model - measured, w
+        cleared); returns ``(c - w[layer], [L' w])``, L' w the prior's rows of the loss."""
+        import scipy.linalg as sla
+
+        w = sla.cho_solve(self.post, np.bincount(self.li, c, minlength=self.n_l))
         self.model.shared[self.name] = w
-        return c - w[self.li], [np.sqrt(self.lam) * w]
+        return c - w[self.li], [self.prior_root.T @ w]
+
+    def posterior_sd(self) -> np.ndarray:
+        """The posterior SD (m/s) of each layer's w, given the rest of the model."""
+        import scipy.linalg as sla
+
+        return np.sqrt(self.kappa * np.diag(sla.cho_solve(self.post, np.eye(self.n_l))))
 
 
 @final
 class VerticalAirMotion(Effect):
     """Mean vertical air motion w per height layer (``layer_m``, the w_profile grid), shared by
-    the sondes: -vz = V - w(z). Linear: projected out of the nonlinear fit, ridge ``w_ridge``."""
+    the sondes: -vz = V - w(z). Linear: projected out of the nonlinear fit, with the prior of
+    ``w_prior_covariance`` (zero at the sea surface, smooth, small aloft)."""
 
     name = "vertical_air_motion"
     role = "residual"
@@ -61,6 +126,30 @@ class VerticalAirMotion(Effect):
 
     def projector(self, model, S) -> LayerProjection:
         return LayerProjection(self.name, model, S)
+
+    def implausible(self, model, S) -> str:
+        st = model.settings
+        z = self.prior_z(model, S)
+        if z["column_mean_z"] > st.w_prior_max_z:
+            return (f"its column-mean w {z['column_mean_ms']:+.2f} m/s is "
+                    f"{z['column_mean_z']:.1f} prior SDs ({st.w_prior_column_mean_sd_ms} m/s) "
+                    "from 0: a batch-mean subsidence or ascent at every height is a drag "
+                    "error in disguise, not air motion")
+        if z["surface_z"] > st.w_prior_max_z:
+            return (f"its w {z['surface_ms']:+.2f} m/s in the lowest layer is "
+                    f"{z['surface_z']:.1f} prior SDs from 0: w vanishes at the sea surface")
+        return ""
+
+    def prior_z(self, model, S) -> dict:
+        """The fitted w against its prior: the column mean (weighted as the data are) and
+        the lowest layer, in m/s and in prior SDs."""
+        st = model.settings
+        w = self.fitted_w(model)
+        cnt = np.bincount(layer_index(S.z, st), minlength=st.n_layers()).astype(float)
+        col = float(np.sum(cnt * w) / max(cnt.sum(), 1.0))
+        sd0 = float(np.sqrt(w_prior_covariance(st)[0, 0]))
+        return {"column_mean_ms": col, "column_mean_z": abs(col) / st.w_prior_column_mean_sd_ms,
+                "surface_ms": float(w[0]), "surface_z": abs(float(w[0])) / max(sd0, 1e-9)}
 
     @classmethod
     def fitted_w(cls, model) -> np.ndarray:
@@ -109,6 +198,14 @@ class ReleaseTransient(Effect):
             xs[1] = np.log(min(tau, st.transient_tau_max_s * 0.99))
             out.append(xs)
         return out
+
+    def implausible(self, model, S) -> str:
+        tau = float(np.exp(model.shared[self.name][1]))
+        cap = model.settings.transient_tau_max_s
+        if tau >= 0.95 * cap:
+            return (f"its time scale {tau:.0f} s runs into the bound {cap:g} s: not a transient "
+                    "after release but a trend along the fall that it stands in for")
+        return ""
 
     def params_report(self, model) -> dict:
         out = self.shared_params_report(model)
