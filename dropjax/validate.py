@@ -15,9 +15,22 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Checker", "ConfigError", "RUN_MARKER", "ValidateFirst", "cache_dir_error",
-           "check_writable", "composition_error", "lookup", "output_name_error", "plain",
-           "preflight_or_exit", "preflight_output", "probe_grid", "run_dir_taken"]
+__all__ = [
+    "RUN_MARKER",
+    "Checker",
+    "ConfigError",
+    "ValidateFirst",
+    "cache_dir_error",
+    "check_writable",
+    "composition_error",
+    "lookup",
+    "output_name_error",
+    "plain",
+    "preflight_or_exit",
+    "preflight_output",
+    "probe_grid",
+    "run_dir_taken",
+]
 
 try:
     from hydra.experimental.callback import Callback as _Callback

@@ -87,8 +87,8 @@ def table(rows, seeds) -> str:
 def blind_table(rows) -> str:
     """What the loop says on batches with an effect none of its candidates has."""
     lines = ["## Effects no candidate has (what the loop says)", "",
-             "| batch (hidden) | seed | final model | alternatives named | held-out RMS before "
-             "-> after | drag law | held-out band means inside 68 % / 95 % |",
+             ("| batch (hidden) | seed | final model | alternatives named | held-out RMS "
+              "before -> after | drag law | held-out band means inside 68 % / 95 % |"),
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         law = "; ".join(f"{t}: cd_scale {e['cd_scale']:.3f}" + (f", beta {e['beta']:.2f}"

@@ -18,6 +18,7 @@ def _app(tmp_path, *args, timeout=600):
                           env=env, capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow  # 50 s: two jobs in parallel processes, each importing JAX
 def test_local_parallel_sweep_writes_every_run(tmp_path):
     sweep = tmp_path / "sweep"
     r = _app(tmp_path, "-m", "hydra/launcher=local_parallel", "model=point,alternative",

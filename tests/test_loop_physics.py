@@ -87,7 +87,8 @@ def test_a_drag_error_fitted_jointly_with_w_layers_goes_to_the_drag(heavier, pri
     assert good == ok, (c, np.round(w, 2))
 
 
-def test_layer_mean_scatter_is_the_between_sonde_sd(rng=np.random.default_rng(3)):
+def test_layer_mean_scatter_is_the_between_sonde_sd():
+    rng = np.random.default_rng(3)
     S = _Flat(n_s=30)
     st = EffectSettings(z_top_m=10000.0)
     offsets = rng.normal(0, 0.25, 30)

@@ -97,7 +97,7 @@ def _loss(cd, inertia, early_exit, name="alternative"):
     return jnp.sum(tr.y[..., 0] ** 2) + jnp.sum(tr.t_land) + jnp.sum(tr.accel[..., 2])
 
 
-@pytest.mark.parametrize("name", ["point", "alternative"])
+@pytest.mark.parametrize("name", ["point", pytest.param("alternative", marks=pytest.mark.slow)])
 def test_gradients_through_the_early_exit_equal_the_masked_scans(name):
     x = (f(0.61), f(0.005))
     g1 = jax.grad(_loss, argnums=(0, 1))(*x, True, name)

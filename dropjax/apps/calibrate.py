@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import copy
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -392,25 +391,14 @@ def _main(cfg: DictConfig) -> float | None:
     """Run, and exit 2 on bad input, 3 on divergence."""
     from hydra.core.hydra_config import HydraConfig
 
-    from dropjax import progress
+    from dropjax.apps.shell import run_app
     from dropjax.calibrate import CalibrationError
-    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
 
-    try:
-        with progress.redirect_logging():  # log lines above the progress bars
-            summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
-    except ResultError as err:  # a result that is not physical: nothing written
-        log.error("%s", err)
-        print(f"dropjax-calibrate: {err}", file=sys.stderr)
-        sys.exit(EXIT_NOT_PHYSICAL)
-    except (CalibrationError, ValueError) as err:  # ConfigError and ObservationError too
-        log.error("%s", err)
-        print(f"dropjax-calibrate: {err}", file=sys.stderr)
-        sys.exit(EXIT_BAD_INPUT)
-    except Diverged as err:
-        log.error("%s", err)
-        print(f"dropjax-calibrate: {err}", file=sys.stderr)
-        sys.exit(EXIT_DIVERGED)
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    # ValueError: ConfigError and ObservationError too (bad input); Diverged: the JSON is written
+    summary = run_app("dropjax-calibrate", lambda: run(cfg, out_dir), out_dir,
+                      {Diverged: EXIT_DIVERGED, CalibrationError: EXIT_BAD_INPUT,
+                       ValueError: EXIT_BAD_INPUT})
     return summary.get("final_loss")
 
 

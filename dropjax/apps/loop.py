@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 from pathlib import Path
 
 import hydra
@@ -128,7 +127,7 @@ def _count_and_sonde_errors(plain: dict) -> list[str]:
     if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
                           or v != int(v) or v < 0):
         out.append(f"criterion.max_steps = {v!r}: must be a whole number >= 0 (the most "
-                   "effects the greedy selection adds)")
+                   "steps of the stepwise selection)")
     return out + sanity.sonde_params_errors(plain.get("sonde_params"))
 
 
@@ -202,22 +201,10 @@ def _check_results(result) -> None:
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
-    from dropjax import progress
-    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
-    from dropjax.simconfig import ConfigError
+    from dropjax.apps.shell import run_app
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
-        with progress.redirect_logging():  # log lines above the progress bars
-            report = run(cfg, out_dir)
-    except ConfigError as err:
-        log.error("%s", err)
-        print(f"dropjax-loop: {err}", file=sys.stderr)
-        sys.exit(2)
-    except ResultError as err:
-        log.error("%s", err)
-        print(f"dropjax-loop: {err}", file=sys.stderr)
-        sys.exit(EXIT_NOT_PHYSICAL)
+    report = run_app("dropjax-loop", lambda: run(cfg, out_dir), out_dir)
     n_rej = len(report["data"]["fit"]["rejected"])
     log.info("effects added: %s", ", ".join(report["effects_added"]) or "none")
     def rms(x):  # None where nothing was held out or scored: a summary line copes

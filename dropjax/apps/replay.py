@@ -11,7 +11,6 @@ message naming it (exit 2) before anything is read or written.
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -253,23 +252,10 @@ def _check_results(result: dict, cfg) -> None:
 def _main(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
 
-    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
-    from dropjax.simconfig import ConfigError
+    from dropjax.apps.shell import run_app
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    from dropjax import progress
-
-    try:
-        with progress.redirect_logging():  # log lines above the progress bars
-            rep = run(cfg, out_dir)
-    except ConfigError as err:
-        log.error("%s", err)
-        print(f"dropjax-replay: {err}", file=sys.stderr)
-        sys.exit(2)
-    except ResultError as err:
-        log.error("%s", err)
-        print(f"dropjax-replay: {err}", file=sys.stderr)
-        sys.exit(EXIT_NOT_PHYSICAL)
+    rep = run_app("dropjax-replay", lambda: run(cfg, out_dir), out_dir)
     return float(rep["summary"]["vz_rms_ms"])
 
 

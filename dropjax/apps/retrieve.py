@@ -12,7 +12,6 @@ goes on. A bad setting stops with one message naming it (exit 2) before any work
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -194,16 +193,10 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
-    from dropjax import progress
-    from dropjax.simconfig import ConfigError
+    from dropjax.apps.shell import run_app
 
-    try:
-        with progress.redirect_logging():  # log lines above the progress bars
-            run(cfg, Path(HydraConfig.get().runtime.output_dir))
-    except ConfigError as err:
-        log.error("%s", err)
-        print(f"dropjax-retrieve: {err}", file=sys.stderr)
-        sys.exit(2)
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    run_app("dropjax-retrieve", lambda: run(cfg, out_dir), out_dir)
 
 
 def main() -> None:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -420,23 +419,10 @@ def _figures(out_dir, bins, prof, r, model):
 def _main(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
 
-    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
-    from dropjax.simconfig import ConfigError
+    from dropjax.apps.shell import run_app
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    from dropjax import progress
-
-    try:
-        with progress.redirect_logging():  # log lines above the progress bars
-            summary = run(cfg, out_dir)
-    except ConfigError as err:
-        log.error("%s", err)
-        print(f"dropjax-simulate: {err}", file=sys.stderr)
-        sys.exit(2)
-    except ResultError as err:
-        log.error("%s", err)
-        print(f"dropjax-simulate: {err}", file=sys.stderr)
-        sys.exit(EXIT_NOT_PHYSICAL)
+    summary = run_app("dropjax-simulate", lambda: run(cfg, out_dir), out_dir)
     return float(summary.get("mean_rmse_ms", {}).get(cfg.retrieval.method, summary["timing_s"]
                                                       .get("integrate_s", 0.0)))
 

@@ -3,7 +3,8 @@
 Public API:
 
 * :func:`run_loop` (files, folders, globs) and :func:`run_loop_on_samples` (prepared samples)
-  -> the report of the greedy forward selection of effects by cross-validation by sonde;
+  -> the report of the stepwise selection of effects (pairs, backward steps, the w prior)
+  by cross-validation by sonde;
 * :class:`LoopSettings` (:class:`FeatureSettings`, :class:`EffectSettings`,
   :class:`CriterionSettings`), :class:`LoopError`;
 * :data:`EFFECTS` / :data:`EFFECT_NAMES` (the candidate effects, one :class:`Effect` class

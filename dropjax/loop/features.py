@@ -32,9 +32,9 @@ from ..constants import G
 from ..fall import chute_diameter
 
 __all__ = [
+    "GROUP_KEYS",
     "FallSamples",
     "FeatureSettings",
-    "GROUP_KEYS",
     "G",
     "SegmentIndex",
     "SondeInfo",

@@ -1,4 +1,4 @@
-"""Greedy forward selection of effects by cross-validation (``docs/loop.md`` sec. 5).
+"""Stepwise selection of effects by cross-validation (``docs/loop.md`` sec. 4b and 5).
 
 * Mean effects are *significant* when their CV gain (``cv.gain``: mean over sondes of the log
   MSE ratio) exceeds z SE and ``min_rel_gain``. Among the significant candidates, the
@@ -17,9 +17,15 @@
   ``drag_vs_reynolds``, which has its own scale: ``Effect.why_not``); ``drag_scale_by_type``
   fits the types' differences only and ``sonde_drag_scatter`` has geometric mean 1, so
   neither nests the shared scale.
-* Add the chosen effect, refit everything, repeat until no candidate is significant (or
-  ``max_steps``). Effects in the baseline that can be ablated (``Effect.has_ablation``) are
-  ablated from the final model and reported.
+* Pairs of drag effects (``PAIR_ROLES``) are candidates too (an interaction: each may fail
+  alone and win together); a candidate whose fitted values are not physical
+  (``Effect.implausible``: a w profile that is a drag error in disguise) is not accepted.
+* Add the chosen effect(s), refit everything jointly, then the backward step: each earlier
+  mean effect refitted out (or replaced by its nested simpler effect, ``Effect.simpler``) is
+  removed when keeping it gains no more than ``z_remove`` SE, unless what is left is
+  implausible. Repeat until no candidate is significant (or ``max_steps``).
+* Then: ablations of baseline effects (``Effect.has_ablation``), the alternatives the data
+  cannot tell from the final model's effects, and the predictive check.
 """
 from __future__ import annotations
 

@@ -1,0 +1,95 @@
+"""The one shell of every app: the app's work in its Hydra run folder, and what can go wrong
+turned into one line and an exit status (docs/robustness.md).
+
+Exit statuses: 0 done; 2 bad input (`validate.ConfigError` and the app's own bad-input errors),
+refused with one line naming the setting or file; 3 results that are not physical
+(`sanity.ResultError`: nothing written as a result; calibrate also for a diverged fit); 1 an
+internal error: one line, the traceback in the run's log, never on the terminal alone.
+
+A run that fails after Hydra made its folder leaves `failed.json` there (the app, the exit
+status, the reason, the time), so a folder is either a finished run's or says why it is not;
+never one that looks like a success. It is written only into a folder this process claimed
+(`validate.RUN_MARKER`): a run refused because another run holds the folder writes nothing
+there.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_INTERNAL", "FAILED", "run_app"]
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERNAL = 1
+FAILED = "failed.json"
+
+
+def _ours(out_dir: Path) -> bool:
+    """Whether this process claimed `out_dir` (its `RUN_MARKER` names our pid)."""
+    import json
+    import os
+
+    from dropjax.validate import RUN_MARKER
+
+    try:
+        return json.loads((out_dir / RUN_MARKER).read_text()[:1000]).get("pid") == os.getpid()
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _mark_failed(out_dir: Path, app: str, status: int, reason: str) -> None:
+    import time
+
+    from dropjax.output import write_json_atomic
+
+    if not _ours(out_dir):
+        return
+    try:
+        write_json_atomic({"app": app, "exit_status": status, "reason": reason,
+                           "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
+                          out_dir / FAILED)
+    except OSError:  # a full or vanished folder: the message on the terminal still says it
+        pass
+
+
+def run_app(app: str, work: Callable, out_dir, statuses: dict | None = None):
+    """`work()` with the log lines above the progress bars; returns its result.
+
+    **Arguments:**
+
+    - `app`: the command name that starts every message (`dropjax-replay`).
+    - `work`: the app's work, a function of no arguments.
+    - `out_dir`: the run folder (for `failed.json`).
+    - `statuses`: more exception types and their exit statuses, checked in order after
+      `ResultError` (3) and before `ConfigError` (2), e.g. calibrate's divergence.
+
+    Exits with the status of the first matching type, or 1 for any other exception, after
+    one line on stderr and the reason (with the traceback for an internal error) in the log.
+    """
+    import traceback
+
+    from dropjax import progress
+    from dropjax.sanity import EXIT_NOT_PHYSICAL, ResultError
+    from dropjax.validate import ConfigError
+
+    log = logging.getLogger(f"dropjax.{app.removeprefix('dropjax-')}")
+    table = [(ResultError, EXIT_NOT_PHYSICAL), *(statuses or {}).items(),
+             (ConfigError, EXIT_BAD_INPUT)]
+    try:
+        with progress.redirect_logging():  # log lines above the progress bars
+            return work()
+    except Exception as err:  # noqa: BLE001 - every failure ends in one line and a status
+        status = next((s for t, s in table if isinstance(err, t)), None)
+        if status is None:
+            status = EXIT_INTERNAL
+            log.error("internal error:\n%s", traceback.format_exc())
+            msg = (f"internal error ({type(err).__name__}: {err}); the traceback is in the "
+                   f"run's log in {out_dir}")
+        else:
+            log.error("%s", err)
+            msg = str(err)
+        _mark_failed(Path(out_dir), app, status, msg)
+        print(f"{app}: {msg}", file=sys.stderr)
+        sys.exit(status)
