@@ -47,6 +47,16 @@ def main(argv=None) -> int:
         cfg = rep["config"]
     except (OSError, ValueError, KeyError) as err:
         ap.error(f"--report {a.report}: not a loop report ({err})")
+    law_file = a.report.parent / "drag_law.yaml"
+    if not law_file.is_file():
+        ap.error(f"--report {a.report}: no drag_law.yaml beside it (the SEs to compare with)")
+    if a.json is not None:  # before any work: the result could not be saved
+        from dropjax.validate import ConfigError, check_writable
+
+        try:
+            check_writable(a.json.parent)
+        except ConfigError as err:
+            ap.error(str(err))
     from dropjax import io
     from dropjax.apps.loop import settings_from_config
     from dropjax.loop.effects import Model
@@ -81,17 +91,10 @@ def main(argv=None) -> int:
         if (b + 1) % 20 == 0:
             print(f"{b + 1}/{a.draws} draws", flush=True)
     draws = np.array(draws)
-    cov = rep["drag_law"]["model"]["shared_covariance"] if "drag_law" in rep and \
-        isinstance(rep["drag_law"], dict) and "model" in rep["drag_law"] else None
-    law_file = Path(a.report).parent / "drag_law.yaml"
-    se = {}
-    if law_file.exists():
-        import yaml
+    from dropjax import fall
 
-        m = yaml.safe_load(law_file.read_text())["model"]["shared_covariance"]
-        se = {n: float(np.sqrt(max(c, 0.0))) for n, c in zip(m["names"], np.diag(m["cov"]))}
-    elif cov:
-        se = {n: float(np.sqrt(c)) for n, c in zip(cov["names"], np.diag(cov["cov"]))}
+    m = fall.DragLawFile.read(law_file).model["shared_covariance"]
+    se = {n: float(np.sqrt(max(c, 0.0))) for n, c in zip(m["names"], np.diag(m["cov"]))}
     rows = [{"parameter": n, "fit": float(v), "bootstrap_sd": float(np.std(draws[:, j], ddof=1)),
              "bootstrap_p16_p84": [float(x) for x in np.percentile(draws[:, j], [16, 84])],
              "sandwich_se": se.get(n)} for j, (n, v) in enumerate(zip(names, full.pack()))]
