@@ -206,23 +206,39 @@ def preflight_output(argv: list[str]) -> str | None:
     deepest existing parent is a directory where a file can really be created (which also
     refuses /proc and /sys). Returns an error message naming the setting, or None. Hydra's
     own failure there is a traceback; this turns it into one line."""
-    import os
-    import tempfile
 
     cands = [a.split("=", 1) for a in argv if a.startswith(("hydra.run.dir=", "hydra.sweep.dir="))]
     targets = [(k, Path(v)) for k, v in cands] or [("output directory", Path.cwd() / "outputs")]
     for key, path in targets:
-        p = path if path.is_absolute() else Path.cwd() / path
-        while not p.exists() and p != p.parent:
-            p = p.parent
-        if not p.is_dir():
-            return f"{key} = {path}: cannot be created, {p} is not a directory"
-        if not os.access(p, os.W_OK | os.X_OK):
-            return f"{key} = {path}: cannot be created, {p} is not writable"
-        try:
-            tempfile.TemporaryFile(dir=p).close()
-        except OSError as err:
-            return f"{key} = {path}: cannot be created in {p} ({err.strerror})"
+        bad = _unwritable_parent(path)
+        if bad is None:
+            continue
+        p, why = bad
+        if why in ("not_dir", "not_writable"):
+            what = "a directory" if why == "not_dir" else "writable"
+            return f"{key} = {path}: cannot be created, {p} is not {what}"
+        return f"{key} = {path}: cannot be created in {p} ({why})"
+    return None
+
+
+def _unwritable_parent(path: Path) -> tuple[Path, str] | None:
+    """The deepest existing parent of the folder `path` (relative: to the working folder)
+    and why no file can be created there ('not_dir', 'not_writable' or the OS's reason, which
+    also refuses /proc and /sys), or None when one can."""
+    import os
+    import tempfile
+
+    p = path if path.is_absolute() else Path.cwd() / path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if not p.is_dir():
+        return p, "not_dir"
+    if not os.access(p, os.W_OK | os.X_OK):
+        return p, "not_writable"
+    try:
+        tempfile.TemporaryFile(dir=p).close()
+    except OSError as err:
+        return p, str(err.strerror)
     return None
 
 
@@ -288,7 +304,6 @@ def cache_dir_error(setting=None) -> str | None:
     be a directory where a file can really be created (which refuses a file, /dev/null, /proc
     and a read-only folder), checked before the ~40 s of generating a field."""
     import os
-    import tempfile
 
     from .windfield.cache import default_cache_dir
 
@@ -298,20 +313,14 @@ def cache_dir_error(setting=None) -> str | None:
         key, path = "DROPJAX_CACHE_DIR", Path(os.environ["DROPJAX_CACHE_DIR"]).expanduser()
     else:
         key, path = "the field cache (~/.cache/dropjax)", default_cache_dir()
-    p = path if path.is_absolute() else Path.cwd() / path
-    while not p.exists() and p != p.parent:
-        p = p.parent
+    bad = _unwritable_parent(path)
+    if bad is None:
+        return None
+    p, why = bad
     way_out = "; set cache_dir=<folder> or DROPJAX_CACHE_DIR=<folder>"
-    if not p.is_dir():
-        return f"{key} = {path}: cannot hold the wind-field cache, {p} is not a folder{way_out}"
-    if not os.access(p, os.W_OK | os.X_OK):
-        return f"{key} = {path}: cannot hold the wind-field cache, {p} is not writable{way_out}"
-    try:
-        tempfile.TemporaryFile(dir=p).close()
-    except OSError as err:
-        return (f"{key} = {path}: cannot hold the wind-field cache, no file can be created in "
-                f"{p} ({err.strerror}){way_out}")
-    return None
+    what = {"not_dir": f"{p} is not a folder", "not_writable": f"{p} is not writable"}.get(
+        why, f"no file can be created in {p} ({why})")
+    return f"{key} = {path}: cannot hold the wind-field cache, {what}{way_out}"
 
 
 

@@ -453,7 +453,7 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
             if e["name"] in removed and e.get("significant"):
                 e.update(significant=False, status="not_applicable",
                          note="removed in a backward step")
-        chosen = _choose(entries, {k: v for k, v in cands.items() if k not in removed}, crit)
+        chosen = _choose(entries, cands, crit)
         log(_step_line(step, cur_cv, entries))
         if chosen is None:
             steps.append({"step": step, "effect": None, "candidates": entries,
