@@ -287,12 +287,15 @@ def hydra_error_line(err, overrides=()) -> str:
 
 
 def preflight_or_exit(app: str) -> None:
-    """`preflight_output` and `composition_error` of the command line; on a problem, one
-    line and exit status 2."""
+    """`preflight_output` and `composition_error` of the command line, and the compiled-program
+    cache turned on (`apps.shell.use_compile_cache`); on a problem, one line and exit status 2."""
     import sys
 
+    from dropjax.apps.shell import use_compile_cache
+
     argv = sys.argv[1:]
-    err = preflight_output(argv) or composition_error(app.removeprefix("dropjax-"), argv)
+    err = (preflight_output(argv) or composition_error(app.removeprefix("dropjax-"), argv)
+           or use_compile_cache())
     if err:
         print(f"{app}: {err}", file=sys.stderr)
         sys.exit(2)
