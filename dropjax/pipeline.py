@@ -25,6 +25,7 @@ Scores (all over the composited bins that hold samples):
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -57,12 +58,41 @@ def _rms(x):
     return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
 
 
+def _retrieval_arrays(traj, phys: dict, horizontal_derivatives: str):
+    """The retrievals of `retrieve_all` before any filter, as JAX arrays: one program (jit
+    below), not one dispatch per operation (~700 small programs, each compiled once per
+    process: most of the pipeline's retrieval time). The same operations in the same order."""
+    s_true = sample(traj, "true")
+    s_fd = sample(traj, "fd")
+    s_spl = sample(traj, "spline")
+    by_der = {"true": s_true, "fd": s_fd, "spline": s_spl}
+    sh = by_der[horizontal_derivatives]
+    g = phys["g"]
+    out = {"z": s_true.z, "t": s_true.t, "valid": s_true.valid, "valid_fd": s_fd.valid,
+           "valid_spline": s_spl.valid, "u_true": s_true.u, "v_true": s_true.v,
+           "w_true": s_true.w, "az": s_true.az, "vx": s_true.vx, "_vz_true": s_true.vz,
+           "_valid_h": sh.valid}
+    for m in ret.HORIZONTAL:
+        out[f"u_{m}"] = ret.horizontal(m, sh.vx, sh.ax, sh.vz, sh.az, g)
+        out[f"v_{m}"] = ret.horizontal(m, sh.vy, sh.ay, sh.vz, sh.az, g)
+    for name, (method, der, cd) in VERTICAL_VARIANTS.items():
+        s = by_der[der]
+        cdv = s.cd if cd == "true" else phys["cd_const"]
+        out[f"w_{name}"] = ret.vertical(method, s.vz, s.az, cdv, phys["mass"], phys["rho"],
+                                        phys["area"], g, phys["cd_const"])
+    return out
+
+
+_retrieval_arrays_jit = jax.jit(_retrieval_arrays, static_argnames="horizontal_derivatives")
+
+
 def retrieve_all(traj, phys: dict, horizontal_derivatives: str = "true", filter_scale_m: float = 0.0):
     """All retrievals of an ensemble, as numpy arrays (n_drops, n_samples).
 
     **Arguments:**
     - `traj`: ensemble `Trajectory`.
-    - `phys`: dict with mass, rho, area, g, cd_const (floats).
+    - `phys`: dict with mass, rho, area, g, cd_const (floats; rho may be an array of the
+      samples' shape).
     - `horizontal_derivatives`: 'true', 'fd' or 'spline' x', x'' for wind finding.
     - `filter_scale_m`: if > 0, also return FOL87-filtered horizontal retrievals.
 
@@ -70,30 +100,20 @@ def retrieve_all(traj, phys: dict, horizontal_derivatives: str = "true", filter_
     `az`, and `u_<m>`, `v_<m>` for m in raw/find1/find2 (plus `_filt` versions),
     `w_<variant>` for every vertical variant.
     """
-    s_true = sample(traj, "true")
-    s_fd = sample(traj, "fd")
-    s_spl = sample(traj, "spline")
-    by_der = {"true": s_true, "fd": s_fd, "spline": s_spl}
-    sh = by_der[horizontal_derivatives]
-    g = phys["g"]
-    out = {"z": _np(s_true.z), "t": _np(s_true.t), "valid": np.asarray(s_true.valid),
-           "valid_fd": np.asarray(s_fd.valid), "valid_spline": np.asarray(s_spl.valid),
-           "u_true": _np(s_true.u), "v_true": _np(s_true.v), "w_true": _np(s_true.w),
-           "az": _np(s_true.az), "vx": _np(s_true.vx)}
-    for m in ret.HORIZONTAL:
-        out[f"u_{m}"] = _np(ret.horizontal(m, sh.vx, sh.ax, sh.vz, sh.az, g))
-        out[f"v_{m}"] = _np(ret.horizontal(m, sh.vy, sh.ay, sh.vz, sh.az, g))
-    for name, (method, der, cd) in VERTICAL_VARIANTS.items():
-        s = by_der[der]
-        cdv = s.cd if cd == "true" else phys["cd_const"]
-        out[f"w_{name}"] = _np(ret.vertical(method, s.vz, s.az, cdv, phys["mass"], phys["rho"],
-                                            phys["area"], g, phys["cd_const"]))
+    if horizontal_derivatives not in ("true", "fd", "spline"):
+        raise ValueError(f"derivatives = {horizontal_derivatives!r}: choose one of "
+                         "('true', 'fd', 'spline')")
+    # phys as given: Python floats are weakly typed inside jit as they were eagerly (a float32
+    # ensemble is retrieved in float32), and a new value is an argument, not a new program
+    arrays = jax.device_get(_retrieval_arrays_jit(traj, phys, horizontal_derivatives))
+    out = {k: (np.asarray(v) if k.startswith("valid") else _np(v)) for k, v in arrays.items()
+           if not k.startswith("_")}
     if filter_scale_m > 0:
-        hv = sh.valid
+        hv = arrays["_valid_h"]
         dt = float(traj.t[0, 1] - traj.t[0, 0])
         for m in ret.HORIZONTAL:
             out[f"u_{m}_filt"] = _np(smoothing.smooth_profiles_time(
-                jnp.asarray(out[f"u_{m}"]), hv, s_true.vz, dt, filter_scale_m))
+                jnp.asarray(out[f"u_{m}"]), hv, arrays["_vz_true"], dt, filter_scale_m))
     return out
 
 
