@@ -6,14 +6,29 @@ defaults:
   - _self_
 
 data: ???              # a file, a folder, a glob, or a list of them
-kind: qc               # what a folder gives: qc | avaps_d | both
+kind: qc               # what a folder gives: qc | avaps_d | both | level2 (pydropsonde Level_2)
+prefer: qc             # a sonde described by a QC and a D file (same sonde id and launch time
+                       # within 60 s) is retrieved once, from this one: qc | avaps_d
+fall_source: hydrostatic  # z' from: hydrostatic (ASPEN's: a QC file's dz follows alt; other
+                       # files -(R T_v / g) d ln p / dt) | gps (d gpsalt / dt) | file (as stored)
 sonde_params: null     # D files carry no m, A, CD: e.g. {mass_kg: 0.32, chute_area_m2: 0.09, drag_coef: 0.61}
 
 derivatives:
   period_s: 5.0        # half-response period of the smoothing spline of the GPS track (s)
   max_gap_s: 2.0       # a longer dropout starts a new spline segment
 noise:
-  vz_sigma_ms: 0.1     # white noise of the GPS vertical velocity (1 sigma)
+  vz_sigma_ms: auto    # noise of z' (1 sigma, m/s): auto = estimated per file from the residual
+                       # of vz about its spline (dropjax/retrieve/uncertainty.py), or a number
+uncertainty:
+  scatter_sd_log_cd: auto  # one sonde's drag scatter about the law (SD in log CD): auto = the
+                       # drag_law.yaml's model.prediction, else 0.064 (the loop on HALO 2024)
+  p_sigma_pa: 40.0     # sensor pressure bias, 1 sigma (Vaisala RD41: 0.4 hPa)
+  t_sigma_k: 0.2       # sensor temperature bias, 1 sigma (Vaisala RD41: 0.2 K)
+checks:
+  fall_time: true      # fall-time closure through the replay's integrator (still air)
+grid:
+  dz_m: 10.0           # gridded.nc: the common altitude grid (pydropsonde Level 3 uses 10 m)
+  max_gap_m: 50.0      # gaps in a sonde's record longer than this stay NaN on the grid
 samples:
   skip_start_s: 10.0   # first seconds of the vz record left out (ASPEN's filter edge)
   min_fall_speed: 2.0  # m/s
@@ -24,6 +39,7 @@ figures: true
 output:
   json: retrieve.json
   folder: sondes       # one CF netCDF per sonde, in this subfolder
+  gridded: gridded.nc  # all sondes on the altitude grid, dims (sonde_id, altitude)
 
 hydra:
   callbacks:

@@ -12,6 +12,7 @@ import xarray as xr
 from .aspen_qc import read_qc
 from .avaps_d import is_avaps_d_name, read_avaps_d
 from .common import SondeFileError, check_sonde_params
+from .pydropsonde_l2 import is_level2_name, read_level2
 
 __all__ = ["BatchResult", "read_batch", "find_sonde_files", "sonde_type_key",
            "apply_sonde_params"]
@@ -41,15 +42,18 @@ class BatchResult:
 
 def find_sonde_files(folder, kind: str = "qc") -> list[Path]:
     """ASPEN QC files (``*QC.nc``) and/or AVAPS D files (``D<date>_<time>.<n>[.txt]``, not the
-    ``_P`` copies) anywhere under ``folder``; ``kind`` is 'qc', 'avaps_d' or 'both'."""
+    ``_P`` copies) anywhere under ``folder``; ``kind`` is 'qc', 'avaps_d' or 'both', or
+    'level2' (pydropsonde's ``*_Level_2.nc``)."""
     folder = Path(folder)
     found: list[Path] = []
     if kind in ("qc", "both"):
         found += sorted(folder.rglob("*QC.nc"))
     if kind in ("avaps_d", "both"):
         found += sorted(p for p in folder.rglob("D*") if p.is_file() and is_avaps_d_name(p))
-    if kind not in ("qc", "avaps_d", "both"):
-        raise ValueError(f"kind must be 'qc', 'avaps_d' or 'both', not {kind!r}")
+    if kind == "level2":
+        found += sorted(p for p in folder.rglob("*_Level_2.nc") if p.is_file())
+    if kind not in ("qc", "avaps_d", "both", "level2"):
+        raise ValueError(f"kind must be 'qc', 'avaps_d', 'both' or 'level2', not {kind!r}")
     return found
 
 
@@ -80,6 +84,8 @@ def _expand(source, kind: str) -> list[Path]:
 
 def _read_one(path: Path, qc_kwargs: dict, d_kwargs: dict) -> xr.Dataset:
     name = path.name
+    if is_level2_name(path):
+        return read_level2(path)
     if name.endswith(".nc"):
         return read_qc(path, **qc_kwargs)
     if is_avaps_d_name(path):

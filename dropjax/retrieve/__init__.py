@@ -2,16 +2,22 @@
 
 - `retrieve_sonde`, `RetrieveSettings`, `W_METHODS`, `U_METHODS` (`sonde.py`): conventional
   (ASPEN's) and Eq. 19 vertical winds under a drag law, raw/Find1/Find2 horizontal winds where
-  the file has the sonde's velocity, 1-sigma uncertainties;
+  the file has the sonde's velocity, the fall speed from the chosen source;
+- `uncertainty.py`: the parts of every w's 1-sigma (noise estimated from the file, drag law,
+  sonde scatter, density) and their correlation along the fall;
+- `checks.py`: what the law did not see: fall-time closure, surface w, the height trend;
 - `smooth_and_derivative`, `derivative_noise_gain` (`derivatives.py`): the GPS track's
   smoothing spline in time;
-- `bands`, `sonde_dataset`, `figures` (`report.py`): the batch's 1 km bands, a CF file per
-  sonde, quicklooks.
+- `bands`, `band_coverage`, `figures` (`report.py`): the batch's 1 km bands, quicklooks;
+- `sonde_dataset`, `gridded_dataset` (`layout.py`): a CF file per sonde and all sondes on an
+  altitude grid, in pydropsonde's layout.
 """
 from .derivatives import derivative_noise_gain, smooth_and_derivative
-from .report import BAND_M, bands, figures, sonde_dataset
-from .sonde import U_METHODS, W_METHODS, RetrievalError, RetrieveSettings, retrieve_sonde
+from .layout import gridded_dataset, sonde_dataset
+from .report import BAND_M, band_coverage, bands, figures
+from .sonde import (FALL_SOURCES, U_METHODS, W_METHODS, RetrievalError, RetrieveSettings,
+                    retrieve_sonde)
 
 __all__ = ["retrieve_sonde", "RetrieveSettings", "RetrievalError", "W_METHODS", "U_METHODS",
-           "smooth_and_derivative", "derivative_noise_gain", "bands", "sonde_dataset",
-           "figures", "BAND_M"]
+           "FALL_SOURCES", "smooth_and_derivative", "derivative_noise_gain", "bands",
+           "band_coverage", "sonde_dataset", "gridded_dataset", "figures", "BAND_M"]

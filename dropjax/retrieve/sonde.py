@@ -13,11 +13,19 @@ faster than `min_fall_speed`):
 - horizontal wind: `aspen` (the file's u, v: QC files) and, where the file has the sonde's own
   GPS velocity (D files), `raw` (u = x'), `find1` (u = x' - x'' z'/g) and `find2` (Eq. 15,
   u = x' + x'' (w - z')/(z'' + g), with w from `eq19`), x'' from the spline of x';
-- `w_sigma_<method>`: the 1-sigma uncertainty, from the GPS vertical-velocity noise
-  `vz_sigma_ms` (white), its effect through z'' (the spline's noise gain) and the drag law's
-  parameter covariance (cd_scale, beta), propagated with `jax.jacfwd`. The drag-law part is
-  systematic (the same for every sample of a type): `w_sigma_law_<method>` reports it apart,
-  so that averages over samples keep it whole.
+- `w_sigma_<method>`: the total 1-sigma, and its parts `w_sigma_<part>_<method>` (`noise`,
+  `law`, `scatter`, `density`; `uncertainty.py` says what each is and how it is correlated
+  along the fall): the fall-speed noise estimated from this file's own record (or
+  `vz_sigma_ms` when set) and its effect through z'' (the spline's noise gain); the drag law's
+  parameter covariance (cd_scale, beta); ONE sonde's scatter about the law (`scatter_sd_log_cd`,
+  a single number for the fall); the sensor's p and T bias through the density; all
+  propagated with `jax.jacfwd` / `jax.jvp` of `fall.fall_speed`. `conventional` (ASPEN's
+  constant CD) carries the noise, scatter and density parts; its law has no stated
+  covariance (its error shows in the independent checks, `checks.py`).
+- the fall speed z' (`fall_source`): `hydrostatic` (default; what ASPEN used: a QC file's
+  `dz`, which follows the hydrostatic `alt`; other files: -(R T_v / g) d ln p / dt from the
+  spline of ln p), `gps` (d gpsalt / dt from the spline of the GPS altitude) or `file` (the
+  file's vz as it is: ASPEN's dz, the D file's GPS Doppler velocity).
 """
 from __future__ import annotations
 
@@ -31,12 +39,18 @@ from .. import fall
 from ..atmosphere import R_DRY_ASPEN_QC, rho_dry, rho_moist, sutherland_mu
 from ..constants import G
 from ..sounding import fall_model_settings, heights
+from . import uncertainty as unc
 from .derivatives import derivative_noise_gain, smooth_and_derivative
 
-__all__ = ["RetrieveSettings", "W_METHODS", "U_METHODS", "retrieve_sonde", "RetrievalError"]
+__all__ = ["RetrieveSettings", "W_METHODS", "U_METHODS", "FALL_SOURCES", "retrieve_sonde",
+           "RetrievalError", "fall_velocity"]
 
 W_METHODS = ("conventional", "eq19_no_accel", "eq19")
 U_METHODS = ("aspen", "raw", "find1", "find2")
+FALL_SOURCES = ("hydrostatic", "gps", "file")
+#: File kinds whose own vz IS the hydrostatic fall speed: ASPEN's dz (it follows `alt`), and
+#: the synthetic generator's (its written dz, the model's fall, plays ASPEN's).
+HYDROSTATIC_VZ_KINDS = ("aspen_qc", "synthetic")
 
 
 class RetrievalError(ValueError):
@@ -57,7 +71,10 @@ class RetrieveSettings:
     min_samples: int = 50
     period_s: float = 5.0        # half-response period of the track's smoothing spline
     max_gap_s: float = 2.0       # a longer dropout starts a new spline segment
-    vz_sigma_ms: float = 0.1     # white noise of the GPS vertical velocity (1 sigma)
+    vz_sigma_ms: float | None = None  # white noise of z' (1 sigma); None: estimated per file
+    fall_source: str = "hydrostatic"  # z' from: hydrostatic | gps | file (FALL_SOURCES)
+    p_sigma_pa: float = unc.P_SIGMA_PA  # the sensor's pressure bias (1 sigma)
+    t_sigma_k: float = unc.T_SIGMA_K    # the sensor's temperature bias (1 sigma)
     humidity: str = "dry"        # density of the drag law: dry (ASPEN's) or moist
     r_dry: float = R_DRY_ASPEN_QC
     g: float = G
@@ -70,39 +87,90 @@ def _col(ds, name):
     return np.full(ds.sizes["time"], np.nan)
 
 
-def _fall_speed_and_grad(mass, rho, area, cd, mu, geff, law: fall.DragLaw):
-    """V and dV/d(cd_scale, beta), dV/d(g_eff) at every sample (JAX, forward mode)."""
-    def v(theta, geff_):
-        lw = fall.DragLaw(cd_scale=theta[0], beta=theta[1], re_ref=law.re_ref, reynolds=True)
-        return fall.fall_speed(mass, rho, area, cd, mu, lw, g=geff_)
+@jax.jit
+def _v_and_grads(mass, rho, area, cd, mu, geff, theta, re_ref):
+    """V, dV/d(cd_scale, beta), dV/d(g_eff), dV/d(log rho) (forward mode; one sample's
+    function, vmapped)."""
+    def v(th, g_, lrho, rho_, mu_):
+        lw = fall.DragLaw(cd_scale=th[0], beta=th[1], re_ref=re_ref, reynolds=True)
+        return fall.fall_speed(mass, jnp.exp(lrho), area, cd, mu_, lw, g=g_)
 
-    theta = jnp.asarray([float(law.cd_scale), float(law.beta)])
-    g_ = jnp.asarray(geff)
-    vals = v(theta, g_)
-    jt = jax.jacfwd(v, argnums=0)(theta, g_)           # (n, 2)
-    _, dg = jax.jvp(lambda gg: v(theta, gg), (g_,), (jnp.ones_like(g_),))
-    return np.asarray(vals), np.asarray(jt), np.asarray(dg)
+    def one(rho_, mu_, g_):
+        lr = jnp.log(rho_)
+        val, jt = jax.jvp(lambda th: v(th, g_, lr, rho_, mu_), (theta,),
+                          (jnp.array([1.0, 0.0]),))
+        _, jb = jax.jvp(lambda th: v(th, g_, lr, rho_, mu_), (theta,), (jnp.array([0.0, 1.0]),))
+        _, dg = jax.jvp(lambda gg: v(theta, gg, lr, rho_, mu_), (g_,), (jnp.ones_like(g_),))
+        _, dl = jax.jvp(lambda x: v(theta, g_, x, rho_, mu_), (lr,), (jnp.ones_like(lr),))
+        return val, jnp.stack([jt, jb]), dg, dl
+
+    return jax.vmap(one)(rho, mu, geff)
+
+
+#: Records are padded to a multiple of this many samples before the jitted call, so that a
+#: batch of sondes of different lengths compiles a handful of times, not once per sonde.
+PAD = 1024
+
+
+def _fall_speed_and_grad(mass, rho, area, cd, mu, geff, law: fall.DragLaw):
+    """V, dV/d(cd_scale, beta) (n, 2), dV/d(g_eff) and dV/d(log rho) at every sample."""
+    n = int(np.size(rho))
+    n_pad = PAD * max(1, -(-n // PAD))
+    pad = lambda x: np.pad(np.asarray(x, float), (0, n_pad - n), mode="edge")  # noqa: E731
+    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    vals, jt, dg, dl = _v_and_grads(f(mass), f(pad(rho)), f(area), f(cd), f(pad(mu)),
+                                    f(pad(geff)), f([float(law.cd_scale), float(law.beta)]),
+                                    f(float(law.re_ref)))
+    return (np.asarray(vals)[:n], np.asarray(jt)[:n], np.asarray(dg)[:n],
+            np.asarray(dl)[:n])
+
+
+def fall_velocity(ds, source: str, period_s: float, max_gap_s: float, r_dry: float,
+                  g: float = G) -> np.ndarray:
+    """z' (m/s, negative down) at every sample from `source` (`FALL_SOURCES`, module
+    docstring). `hydrostatic` in a file without ASPEN's dz: -(R_dry T_v / g) d ln p / dt,
+    T_v = p / (R_dry rho_moist) (ASPEN's alt is this integrated; its dz agrees to 1e-3 m/s
+    on the shared QC files)."""
+    t = np.asarray(ds["time"].values, float)
+    if source == "file" or (source == "hydrostatic"
+                            and str(ds.attrs.get("file_kind", "")) in HYDROSTATIC_VZ_KINDS):
+        return _col(ds, "vz")
+    if source == "gps":
+        return smooth_and_derivative(t, _col(ds, "z"), period_s, max_gap_s)[1]
+    p, T = _col(ds, "p"), _col(ds, "T")
+    rh = np.clip(np.where(np.isfinite(_col(ds, "rh")), _col(ds, "rh"), 0.0), 0.0, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lnp = np.where(p > 0, np.log(np.where(p > 0, p, 1.0)), np.nan)
+        tv = p / (r_dry * rho_moist(p, T, rh))
+    dlnp = smooth_and_derivative(t, lnp, period_s, max_gap_s)[1]
+    return -r_dry * tv / g * dlnp
 
 
 def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
-                   settings: RetrieveSettings = RetrieveSettings()) -> dict:
+                   settings: RetrieveSettings = RetrieveSettings(),
+                   scatter_sd_log_cd: float = 0.0) -> dict:
     """All retrievals of one sonde (see the module docstring). `law`: the drag law of its type
-    (`fall.DragLaw.paper()` for ASPEN's); `cov`: 2 x 2 covariance of (cd_scale, beta) or None.
+    (`fall.DragLaw.paper()` for ASPEN's); `cov`: 2 x 2 covariance of the law's (cd_scale, beta)
+    or None; `scatter_sd_log_cd`: one sonde's SD about the law in log CD.
 
     **Returns:** dict of NumPy arrays over the usable samples (`t`, `z`, `p`, `T`, `rho`, `vz`,
-    `az`, `w_<method>`, `w_sigma_<method>`, `w_sigma_law_<method>`, `u_<method>`,
-    `v_<method>`, `w_aspen_file`) and `info` (the sonde's settings, counts, methods present).
-    Raises `RetrievalError` (no fall-model settings, too few samples)."""
+    `az`, `w_<method>`, `w_sigma_<method>`, `w_sigma_<part>_<method>`, `u_<method>`,
+    `v_<method>`, `w_aspen_file`, `dV_dlogcd_<method>`) and `info` (the sonde's settings,
+    counts, methods present, noise estimate, fall source). Raises `RetrievalError` (no
+    fall-model settings, too few samples, no fall speed from `fall_source`)."""
     st = settings
     a = ds.attrs
     src, m, area, cd = fall_model_settings(ds, RetrievalError)
     t = np.asarray(ds["time"].values, float)
-    z, p, T, vz = heights(ds), _col(ds, "p"), _col(ds, "T"), _col(ds, "vz")
+    z, p, T = heights(ds), _col(ds, "p"), _col(ds, "T")
+    vz = fall_velocity(ds, st.fall_source, st.period_s, st.max_gap_s, st.r_dry, st.g)
     rh = np.clip(np.where(np.isfinite(_col(ds, "rh")), _col(ds, "rh"), 0.0), 0.0, 1.0)
     okv = np.isfinite(vz)
     if not okv.any():
-        raise RetrievalError(src, "vz: no finite vertical velocity", "all_nan")
-    _, az_all = smooth_and_derivative(t, vz, st.period_s, st.max_gap_s)
+        raise RetrievalError(src, f"vz: no finite fall speed from fall_source={st.fall_source}"
+                             + (" (the file has no pressure record)" if st.fall_source ==
+                                "hydrostatic" else ""), "all_nan")
+    vz_smooth, az_all = smooth_and_derivative(t, vz, st.period_s, st.max_gap_s)
     ok = okv & np.isfinite(z) & np.isfinite(p) & np.isfinite(T) & (p > 0) & (T > 0)
     ok &= t >= t[okv][0] + st.skip_start_s
     ok &= -vz > st.min_fall_speed
@@ -113,40 +181,69 @@ def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
                                   f"{st.skip_start_s:g} s after the first vz; falling faster "
                                   f"than {st.min_fall_speed:g} m/s) < {st.min_samples}",
                              "too_few_samples")
+    if st.vz_sigma_ms is None:
+        sig_vz, corr_s = unc.estimate_noise(t, vz - vz_smooth, st.period_s, use=ok)
+        noise_source = "estimated from this file's vz residual about its spline"
+    else:
+        sig_vz, corr_s, noise_source = float(st.vz_sigma_ms), float("nan"), "setting"
     i = np.flatnonzero(ok)
     t, z, p, T, vz, rh, az = t[i], z[i], p[i], T[i], vz[i], rh[i], az_all[i]
+    spacing = float(np.median(np.diff(t))) if t.size > 1 else 0.5
+    if not np.isfinite(corr_s):
+        corr_s = spacing
     rho_d = rho_dry(p, T, st.r_dry)
     rho = rho_d if st.humidity == "dry" else rho_moist(p, T, rh)
     mu = sutherland_mu(T)
-    out = {"t": t, "z": z, "p": p, "T": T, "rho": rho, "vz": vz, "az": az,
+    sig_lrho = np.sqrt((st.p_sigma_pa / p) ** 2 + (st.t_sigma_k / T) ** 2)
+    out = {"t": t, "z": z, "p": p, "T": T, "rh": rh, "rho": rho, "vz": vz, "az": az,
            "w_aspen_file": _col(ds, "w_aspen")[i]}
-    # conventional: ASPEN's own law and density, the file's z' as it is
-    out["w_conventional"] = vz + fall.terminal_speed(m, rho_d, area, cd, st.g)
+    for k in ("lat", "lon", "u", "v"):
+        out[f"{k}_file"] = _col(ds, k)[i]
+    out["z_geopotential"] = _col(ds, "z_geopotential")[i]
+    out["z_gps"] = _col(ds, "z")[i]
+    # conventional: ASPEN's own law and density
+    v_conv = fall.terminal_speed(m, rho_d, area, cd, st.g)
+    out["w_conventional"] = vz + v_conv
+    out["dV_dlogcd_conventional"] = -0.5 * v_conv
+    _parts(out, "conventional", np.full(t.shape, sig_vz), np.zeros(t.shape),
+           0.5 * v_conv * scatter_sd_log_cd, 0.5 * v_conv * sig_lrho)
     cov = np.zeros((2, 2)) if cov is None else np.asarray(cov, float)
     acc_ok = np.isfinite(az)
     geff = fall.effective_gravity(st.g, np.where(acc_ok, az, 0.0), st.g_eff_min)
-    spacing = float(np.median(np.diff(t))) if t.size > 1 else 0.5
-    sig_az = st.vz_sigma_ms * derivative_noise_gain(st.period_s, spacing)
+    sig_az = sig_vz * derivative_noise_gain(st.period_s, spacing)
     for name, g_used in (("eq19_no_accel", np.full(t.shape, st.g)), ("eq19", geff)):
-        V, jt, dg = _fall_speed_and_grad(m, rho, area, cd, mu, g_used, law)
+        V, jt, dg, dlr = _fall_speed_and_grad(m, rho, area, cd, mu, g_used, law)
         w = vz + V
         if name == "eq19":
             w = np.where(acc_ok, w, np.nan)
-        law_var = np.einsum("ni,ij,nj->n", jt, cov, jt)
-        noise_var = st.vz_sigma_ms ** 2 + ((dg * sig_az) ** 2 if name == "eq19" else 0.0)
+        law_var = np.maximum(np.einsum("ni,ij,nj->n", jt, cov, jt), 0.0)
+        noise = np.sqrt(sig_vz ** 2 + ((dg * sig_az) ** 2 if name == "eq19" else 0.0))
+        dv_dlogcd = jt[:, 0] * float(law.cd_scale)   # dV / d log CD
         out[f"w_{name}"] = w
-        out[f"w_sigma_law_{name}"] = np.sqrt(np.maximum(law_var, 0.0))
-        out[f"w_sigma_{name}"] = np.sqrt(noise_var + np.maximum(law_var, 0.0))
-    out["w_sigma_law_conventional"] = np.zeros(t.shape)
-    out["w_sigma_conventional"] = np.full(t.shape, st.vz_sigma_ms)
+        out[f"dV_dlogcd_{name}"] = dv_dlogcd
+        _parts(out, name, noise, np.sqrt(law_var), np.abs(dv_dlogcd) * scatter_sd_log_cd,
+               np.abs(dlr) * sig_lrho)
     methods_u = _horizontal(ds, i, t, vz, az, out["w_eq19"], st, out)
-    info = {"source_file": src, "sonde_type": str(a.get("sonde_type", "")), "file_kind":
+    info = {"source_file": src, "sonde_id": str(a.get("sonde_id", "")),
+            "launch_time": str(a.get("launch_time", "")),
+            "sonde_type": str(a.get("sonde_type", "")), "file_kind":
             str(a.get("file_kind", "")), "mass_kg": m, "chute_area_m2": area, "drag_coef": cd,
             "n_samples": int(t.size), "z_top_m": float(np.max(z)), "z_bottom_m": float(np.min(z)),
             "horizontal_methods": methods_u, "drag_law": law.as_dict(),
-            "sigma_az_ms2": sig_az}
+            "fall_source": st.fall_source, "vz_sigma_ms": sig_vz,
+            "vz_sigma_source": noise_source, "vz_noise_corr_s": corr_s,
+            "spacing_s": spacing, "sigma_az_ms2": sig_az,
+            "scatter_sd_log_cd": float(scatter_sd_log_cd),
+            "density_sigma": {"p_pa": st.p_sigma_pa, "t_k": st.t_sigma_k}}
     out["info"] = info
     return out
+
+
+def _parts(out: dict, name: str, noise, law, scatter, density) -> None:
+    """Store the parts of w_sigma_<name> and their root sum of squares."""
+    for k, v in zip(unc.PARTS, (noise, law, scatter, density)):
+        out[f"w_sigma_{k}_{name}"] = np.asarray(v, float) * np.ones(out["t"].shape)
+    out[f"w_sigma_{name}"] = np.sqrt(sum(out[f"w_sigma_{k}_{name}"] ** 2 for k in unc.PARTS))
 
 
 def _horizontal(ds, i, t, vz, az, w, st: RetrieveSettings, out: dict) -> list[str]:
