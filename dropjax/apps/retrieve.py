@@ -304,13 +304,16 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if extra["fall_time"]:
         fs = FallSettings(skip_start_s=st.skip_start_s, min_fall_speed=st.min_fall_speed,
                           min_samples=st.min_samples, humidity=st.humidity, r_dry=st.r_dry)
-        ft = chk.fall_times(used, {"law": law, "aspen": None}, fs)
+        from dropjax.retrieve.sonde import fall_velocity
+
+        vzs = [fall_velocity(ds, st.fall_source, st.period_s, st.max_gap_s, st.r_dry, st.g)
+               for ds in used]
+        ft = chk.fall_times(used, {"law": law, "aspen": None}, fs, vz=vzs)
     t_ft = time.perf_counter() - t_ft
     per = {"eq19": [], "conventional": []}
-    for r, ds in zip(rows, used):
-        sf = str(ds.attrs.get("source_file", ""))
-        per["eq19"].append(_sonde_checks(r, "eq19", ft["law"].get(sf)))
-        per["conventional"].append(_sonde_checks(r, "conventional", ft["aspen"].get(sf)))
+    for i, r in enumerate(rows):
+        per["eq19"].append(_sonde_checks(r, "eq19", ft["law"].get(i)))
+        per["conventional"].append(_sonde_checks(r, "conventional", ft["aspen"].get(i)))
     for r, c, ca in zip(rows, per["eq19"], per["conventional"]):
         name = Path(r["info"]["source_file"]).name
         path = folder / (name.replace(".nc", "").replace(".", "_") + "_winds.nc")

@@ -128,19 +128,28 @@ def batch_checks(rows: list[dict], m: str, per_sonde: list[dict]) -> dict:
     return out
 
 
-def fall_times(datasets, laws: dict, fall_settings) -> dict:
-    """`{label: {source_file: fall_time_err_pct}}` of the still-air replay of `datasets`
-    under each of `laws` (label -> a `DragLaw`, a `DragLawFile`, or None for each file's
-    constant CD): one batch (`dropjax.replay.build_batch`), one jitted flight per law."""
+def fall_times(datasets, laws: dict, fall_settings, vz=None) -> dict:
+    """`{label: {i: fall_time_err_pct}}` (i: the position in `datasets`) of the still-air
+    replay of `datasets` under each of `laws` (label -> a `DragLaw`, a `DragLawFile`, or None
+    for each file's constant CD): one batch (`dropjax.replay.build_batch`), one jitted flight
+    per law. Sondes the replay cannot fly are absent. `vz`: per dataset, the fall speed the
+    retrieval used (`sonde.fall_velocity`; a Level 2 file stores none), or None for the file's."""
     from ..replay import build_batch, compare, fly
     from ..sounding import SoundingError
 
+    tagged = []
+    for i, ds in enumerate(datasets):   # a key that survives the batch's rejections
+        c = ds.copy(deep=False)
+        c.attrs = {**ds.attrs, "source_file": f"#{i}"}
+        if vz is not None:
+            c["vz"] = (("time",), np.asarray(vz[i], float), dict(ds["vz"].attrs))
+        tagged.append(c)
     try:
-        batch = build_batch(datasets, settings=fall_settings, wind_w="none")
+        batch = build_batch(tagged, settings=fall_settings, wind_w="none")
     except SoundingError:
         return {k: {} for k in laws}
     out = {}
     for label, law in laws.items():
         res = compare(batch, fly(batch, law))
-        out[label] = {s["source_file"]: s["fall_time_err_pct"] for s in res["sondes"]}
+        out[label] = {int(s["source_file"][1:]): s["fall_time_err_pct"] for s in res["sondes"]}
     return out
