@@ -252,7 +252,7 @@ def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -
     t_compile = time.perf_counter() - t_c
     S = batch.n
     loss = float(jnp.sum(r * r)) / S
-    loss0, lam, it, status, n_eval = loss, 1e-3, 0, "max_iter", 1
+    loss0, lam, it, status, n_eval, fresh = loss, 1e-3, 0, "max_iter", 1, True
     for it in range(1, max_iter + 1):
         Jm = np.asarray(J, float).reshape(-1, p)
         rv = np.asarray(r, float).ravel()
@@ -271,17 +271,21 @@ def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -
         if lam > 1e8:
             status = "converged" if np.max(np.abs(step)) < 1e3 * tol else "stalled"
             break
-        th, loss, lam = th_new, loss_new, max(lam / 10.0, 1e-7)
+        th, loss, lam, fresh = th_new, loss_new, max(lam / 10.0, 1e-7), False
         if progress is not None:
             progress(it, loss, float(np.exp(th[0])), float(th[1]) if p == 2 else 0.0)
         if np.max(np.abs(step)) < tol:
             status = "converged"
             break
-        r, J = rj_fn(th)
+        r, J, fresh = *rj_fn(th), True
         n_eval += 1
     t_fit = time.perf_counter() - t_c - t_compile
     full = pad(th)
-    cov = _clustered_cov(full, jnp.zeros(S, dt), batch, meas, kw, n_par=p)
+    if not fresh:   # the last step was accepted: r, J are of the point before it
+        r, J = rj_fn(th)
+    # the clustered covariance from the already compiled Jacobian program (the same numbers
+    # as `_clustered_cov`, without tracing and compiling the replay's Jacobian again)
+    cov = _sandwich(full, np.asarray(J, float), np.asarray(r, float), p)
     if not np.isfinite(loss):
         status = "diverged"
     return DragLawFit(cd_scale=float(np.exp(full[0])), beta=float(full[1]), cov=cov,
@@ -306,7 +310,12 @@ def _clustered_cov(theta, log_q, batch, meas, kw, n_par: int = 2) -> np.ndarray:
 
     th = theta[:n_par]
     J, r = jax.jacfwd(value_twice, has_aux=True)(th)   # one pass: (n, M, p) and (n, M)
-    r, J = np.asarray(r, float), np.asarray(J, float)
+    return _sandwich(theta, np.asarray(J, float), np.asarray(r, float), n_par)
+
+
+def _sandwich(theta, J, r, n_par: int) -> np.ndarray:
+    """`_clustered_cov` from the weighted residuals `r` (n, M) and their Jacobian `J`
+    (n, M, n_par) in (ln cd_scale[, beta]) at `theta`."""
     S = r.shape[0]
     H = np.einsum("skp,skq->pq", J, J) / S
     g = -np.einsum("skp,sk->sp", J, r) / S        # per-sonde score (of half the loss)
