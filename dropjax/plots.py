@@ -1,16 +1,26 @@
-"""Figures. Plotting only ever sees numpy arrays (never traced values)."""
+"""Figures. Plotting only ever sees numpy arrays (never traced values).
+
+Figures are `matplotlib.figure.Figure` objects drawn by the Agg canvas directly: no pyplot (its
+import and figure manager cost a second of start-up), no backend switched for the process,
+nothing to close (a figure is freed with its last reference).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 LABELS = {"raw": "Raw", "find1": "Find1", "find2": "Find2"}
+
+
+def _figure(nrows=1, ncols=1, figsize=(5, 5), **kw):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kw)
 
 
 def _save(fig, path):
@@ -18,13 +28,12 @@ def _save(fig, path):
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
 def mean_and_ti(z, prof, path, title="", filtered=False):
     """Composited mean and TI profiles of raw/find1/find2 against truth (paper Figs. 13, 14, 16)."""
-    fig, ax = plt.subplots(1, 2, figsize=(9, 5), sharey=True)
+    fig, ax = _figure(1, 2, figsize=(9, 5), sharey=True)
     ax[0].plot(prof["truth_mean"], z, "k-", lw=2, label="True")
     ax[1].plot(100 * prof["truth_ti"], z, "k-", lw=2, label="True")
     for m, style in (("raw", "C0--"), ("find1", "C1-"), ("find2", "C2:")):
@@ -44,7 +53,7 @@ def mean_and_ti(z, prof, path, title="", filtered=False):
 
 def vertical_errors(z, prof, names, path, kind="mae", title=""):
     """Mean estimation-error profiles of vertical-wind variants (paper Figs. 17, 19)."""
-    fig, ax = plt.subplots(figsize=(5, 5))
+    fig, ax = _figure(figsize=(5, 5))
     for n in names:
         ax.plot(prof[f"w_{kind}_{n}"], z, label=n)
     ax.set_xlabel("mean |w error| (m/s)" if kind == "mae" else "rms w error (m/s)")
@@ -57,7 +66,7 @@ def vertical_errors(z, prof, names, path, kind="mae", title=""):
 
 def flux_errors(z, prof, names, path, title=""):
     """<u'w'> difference from the field's truth for vertical-wind variants (paper Figs. 18, 20)."""
-    fig, ax = plt.subplots(figsize=(5, 5))
+    fig, ax = _figure(figsize=(5, 5))
     for n in names:
         ax.plot(prof[f"flux_{n}"] - prof["truth_flux"], z, label=n)
     ax.axvline(0, color="k", lw=0.8)
@@ -71,9 +80,10 @@ def flux_errors(z, prof, names, path, title=""):
 
 def accel_histogram(az, path, title=""):
     """Distribution of sonde vertical accelerations (paper Fig. 15)."""
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = _figure(figsize=(6, 4))
     az = np.asarray(az)
-    ax.hist(az[np.isfinite(az)], bins=np.linspace(-6, 6, 121), density=True)
+    # one filled outline, not 120 bar patches: the same picture, drawn in a fraction of the time
+    ax.hist(az[np.isfinite(az)], bins=np.linspace(-6, 6, 121), density=True, histtype="stepfilled")
     for x in (-2, 2):
         ax.axvline(x, color="k", ls="--", lw=0.8)
     ax.set_xlabel("sonde vertical acceleration (m/s^2)")
@@ -84,7 +94,7 @@ def accel_histogram(az, path, title=""):
 
 def profile_differences(z, base, others: dict, path, xlabel="u (m/s)", title=""):
     """One drop's profile and its differences from other runs (paper Figs. 9, 12)."""
-    fig, ax = plt.subplots(1, 2, figsize=(9, 5), sharey=True)
+    fig, ax = _figure(1, 2, figsize=(9, 5), sharey=True)
     ax[0].plot(base, z, "k-")
     ax[0].set_xlabel(xlabel)
     for name, prof in others.items():
@@ -101,7 +111,7 @@ def profile_differences(z, base, others: dict, path, xlabel="u (m/s)", title="")
 
 def coefficients(tables: dict, path):
     """Tunnel coefficients vs angle of attack (paper Figs. 4 and 8)."""
-    fig, ax = plt.subplots(1, 3, figsize=(13, 4))
+    fig, ax = _figure(1, 3, figsize=(13, 4))
     for i, c in enumerate(("CD", "CL", "CT")):
         for flow, t in tables.items():
             ls = "-" if flow == "smooth" else "+"
