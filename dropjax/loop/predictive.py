@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 
+from .adequacy import coverage_test
 from .cv import CVResult, Folds, cross_validate
 from .features import FallSamples
 
@@ -101,6 +102,7 @@ def predictive_check(model, S: FallSamples, cv: CVResult, H: FallSamples | None,
     label = {i.index: i.group_label(st.group_by) for i in H.sondes}
     n = in68 = in95 = 0
     kinds = set()
+    per_sonde: dict = {}
     for (s, k), v in band_means(H, H.meas - np.asarray(shared_only_pred), band_m).items():
         new_group = label.get(s, "") not in seen
         sd = (sd_flight if new_group and sd_flight else sd_sonde).get(k)
@@ -110,7 +112,12 @@ def predictive_check(model, S: FallSamples, cv: CVResult, H: FallSamples | None,
         n += 1
         in68 += abs(v) <= sd
         in95 += abs(v) <= 1.96 * sd
+        per_sonde.setdefault(s, []).append((abs(v) <= sd, abs(v) <= 1.96 * sd))
     out["heldout"] = {"n_band_means": n, "share_inside_68": in68 / n if n else None,
                       "share_inside_95": in95 / n if n else None,
                       "intervals_used": sorted(kinds)}
+    test = coverage_test(per_sonde)
+    if test is not None:
+        out["heldout"].update(z_68=test["z_68"], z_95=test["z_95"], n_sondes=test["n_sondes"],
+                              under_covered=test["under_covered"])
     return out

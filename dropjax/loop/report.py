@@ -37,17 +37,26 @@ def mean_finite(x) -> float:
     return float(np.mean(x)) if x.size else float("nan")
 
 
-def w_profile(model, S: FallSamples) -> dict:
+def w_profile(model, S: FallSamples, law_cov=None) -> dict:
     """The retrieved mean vertical air motion on the layer grid: the fitted layer w (when the
     model has ``vertical_air_motion``) minus the final residual's layer mean (w = -(measured -
-    model) for a model without w), with the standard error from the spread of the sondes'
-    layer means."""
+    model) for a model without w).
+
+    Two standard errors: ``se_ms`` from the spread of the sondes' layer means (the drag law
+    held at its fit), and ``se_total_ms``, which adds the drag law's part: a w layer is the
+    layer's mean fall speed minus the law's, so the law's covariance ``law_cov = (names,
+    cov)`` (``fit.shared_covariance``, sonde-clustered) enters through J_k = d(layer-k mean
+    of the model's fall speed) / d(law parameters), J_k C J_k'. That part is one error for the
+    whole column (a drag scale shifts every layer together), so ``se_law_ms`` is stated
+    apart; a w layer off its truth by 3 ``se_ms`` but 1 ``se_total_ms`` is the law's
+    uncertainty, not the air's."""
     st = model.settings
     r = S.meas - predict(model, S)
     li = layer_index(S.z, st)
     edges = st.layer_edges()
     w_fit = VerticalAirMotion.fitted_w(model)
-    z_m, w_ms, se, n_s, n_samp = [], [], [], [], []
+    law_var = _law_part_of_w(model, S, li, law_cov)
+    z_m, w_ms, se, se_law, se_tot, n_s, n_samp = [], [], [], [], [], [], []
     for k in range(st.n_layers()):
         sel = li == k
         if sel.sum() < 5:
@@ -59,16 +68,47 @@ def w_profile(model, S: FallSamples) -> dict:
                 per.append(np.mean(r[m]))
         z_m.append(0.5 * (edges[k] + edges[k + 1]))
         w_ms.append(float(w_fit[k] - np.mean(r[sel])))
-        se.append(float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else None)
+        sd = float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else None
+        se.append(sd)
+        se_law.append(float(np.sqrt(law_var[k])))
+        se_tot.append(None if sd is None else float(np.sqrt(sd * sd + law_var[k])))
         n_s.append(len(per))
         n_samp.append(int(sel.sum()))
-    return {"z_m": z_m, "w_ms": w_ms, "se_ms": se, "n_sondes": n_s, "n_samples": n_samp,
-            "layer_m": st.layer_m,
+    return {"z_m": z_m, "w_ms": w_ms, "se_ms": se, "se_law_ms": se_law, "se_total_ms": se_tot,
+            "n_sondes": n_s, "n_samples": n_samp, "layer_m": st.layer_m,
             "from": ("fitted vertical_air_motion layers minus the final residual's layer mean"
                      if model.has(VerticalAirMotion.name) else
                      "minus the final model's residual layer mean (vertical_air_motion was "
                      "not added: not significant)"),
+            "se": ("se_ms: sondes' spread of layer means / sqrt(n), the law held; se_law_ms: "
+                   "the drag law's covariance through each layer's mean fall speed (one error "
+                   "for the whole column); se_total_ms: both"),
             "sign": "w positive up; measured fall speed = model fall speed - w"}
+
+
+def _law_part_of_w(model, S: FallSamples, li, law_cov) -> np.ndarray:
+    """Per layer, the variance of its w from the drag law's parameters (``law_cov``: names
+    ``"effect.parameter"`` and covariance): forward differences of the layer-mean model fall
+    speed, the other parameters (w, per-sonde terms) held."""
+    n_l = model.settings.n_layers()
+    if law_cov is None or not law_cov[0]:
+        return np.zeros(n_l)
+    names, cov = law_cov
+    m = model.copy()
+    base = predict(m, S)
+    cnt = np.maximum(np.bincount(li, minlength=n_l), 1)
+    J = np.zeros((n_l, len(names)))
+    for j, name in enumerate(names):
+        eff, par = name.split(".", 1)
+        i = EFFECTS[eff].shared_names(m).index(par)
+        x = m.shared[eff][i]
+        h = 1e-6 * max(1.0, abs(x))
+        m.shared[eff][i] = x + h
+        d = (predict(m, S) - base) / h
+        m.shared[eff][i] = x
+        d = np.where(np.isfinite(d), d, 0.0)
+        J[:, j] = np.bincount(li, d, minlength=n_l) / cnt
+    return np.maximum(np.einsum("kj,jl,kl->k", J, np.asarray(cov, float), J), 0.0)
 
 
 def drag_by_height(model, S: FallSamples, bands_km=BANDS_KM) -> list:

@@ -138,6 +138,12 @@ def recovered(name: str, result) -> dict:
         err = np.abs(w - true_w(z, "vertical_air_motion"))
         out["w_max_abs_err_ms"] = float(np.max(err[ok]))
         out["w_max_abs_err_all_sondes_ms"] = float(np.max(err[n == n.max()]))
+        # against the stated uncertainty (drag law's part included): the share of layers whose
+        # truth is inside w +- 2 se_total, and the largest error in se_total units
+        se = np.array([np.nan if x is None else x for x in wp["se_total_ms"]], float)
+        good = ok & np.isfinite(se) & (se > 0)
+        out["w_inside_2se_share"] = float(np.mean(err[good] <= 2.0 * se[good]))
+        out["w_max_abs_err_over_se"] = float(np.max(err[good] / se[good]))
     elif "vertical_air_motion" in sc.forbidden:  # no air motion: how far the w profile strays
         wp = result.report["w_profile"]
         w, se, n = (np.asarray(wp[k], float) for k in ("w_ms", "se_ms", "n_sondes"))

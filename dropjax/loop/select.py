@@ -35,11 +35,12 @@ import time
 import numpy as np
 
 from .. import progress
+from .adequacy import residual_scan, verdict
 from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
 from .effects import EFFECTS, Model, predict
 from .effects.motion import layer_mean_scatter
 from .features import FallSamples
-from .fit import fit_model, predict_heldout
+from .fit import fit_model, predict_heldout, shared_covariance
 from .predictive import predictive_check
 from .report import drag_by_height, mean_finite, rms_finite, w_profile
 from .settings import LoopError, LoopSettings
@@ -494,6 +495,16 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
         log(f"predictive check ({', '.join(pc['intervals_used'])} intervals, 1 km band means "
             f"of {pc['n_band_means']} held-out sonde-bands): {pc['share_inside_68']:.0%} "
             f"inside 68 %, {pc['share_inside_95']:.0%} inside 95 %")
+    scan_parts = [(S, S.meas - cur_cv.pred, predict(current, S))]
+    if H is not None and H.n:
+        shared_h = predict_shared_only(current, H)
+        scan_parts.append((H, H.meas - shared_h, shared_h))
+    hold = core["predictive_check"].get("heldout") or {}
+    coverage = ({**hold, "share_inside_68": hold["share_inside_68"],
+                 "share_inside_95": hold["share_inside_95"]} if "z_68" in hold else None)
+    core["verdict"] = verdict(current.effects, core["alternatives"], coverage,
+                              residual_scan(scan_parts))
+    log(f"verdict: {core['verdict']['statement']}")
     core["loop_seconds"] = time.perf_counter() - t0
     return core, current, baseline, cur_cv
 
@@ -525,6 +536,7 @@ def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
                                     else mean_finite(S.meas - predict(baseline, S))),
         "mean_residual_after_ms": (mean_finite(H.meas - predict_heldout(current, H)) if hold
                                    else mean_finite(S.meas - cur_cv.pred)),
-        "w_profile": w_profile(current, S),
+        "w_profile": w_profile(current, S, shared_covariance(
+            current, S, S.meas - predict_shared_only(current, S))),
         "drag_by_height": drag_by_height(current, S),
     }

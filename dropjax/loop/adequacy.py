@@ -1,0 +1,155 @@
+"""Is the final model enough? What the loop says about its own answer (issue 22).
+
+Selection names the best of the candidates; it cannot say that none of them is the mechanism.
+Two checks that do not depend on which candidates exist:
+
+* **held-out coverage** (``predictive.predictive_check``): the share of held-out 1 km band means
+  inside the stated 68 % and 95 % intervals, tested against nominal with a sonde-clustered
+  standard error (a sonde's bands are not independent): ``z`` < -2 at either level means the
+  held-out sondes stray further from the model than its uncertainty allows;
+* **residual scan**: the cross-validated residual of the final model against what a missing
+  effect would leave it depending on, within height layers (so that a w profile or a law in
+  height cannot explain it): time since release, each sonde's mean fall speed, its launch
+  order; slope and sonde-clustered ``z``. A drag that changes along the fall (icing, a chute
+  opening further) leaves the residual at a height depending on how long ago the sonde was
+  released; sondes of another lot or a drifting calibration, on the launch order.
+
+The ``verdict`` puts them together with the alternatives the data cannot tell apart: the
+named effects, whether the model is adequate (True / False / None when untested), and one
+plain sentence.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["coverage_test", "residual_scan", "verdict"]
+
+Z_FLAG = 3.0            # a residual trend this many clustered SEs from 0 is reported
+Z_COVERAGE = 2.0        # coverage this many SEs below nominal: the model under-covers
+T_MIN_S = 60.0          # the scan leaves out the first minute (release transient)
+SCAN_LAYER_M = 250.0    # the height layers within which the scan compares sondes
+
+
+def coverage_test(per_sonde: dict) -> dict | None:
+    """Held-out coverage tested against nominal with sonde clustering. ``per_sonde``:
+    ``{sonde: [(inside 68 %, inside 95 %) per scored band mean]}``. None when fewer than 3
+    held-out sondes have a scored band."""
+    per = {s: v for s, v in per_sonde.items() if v}
+    if len(per) < 3:
+        return None
+    out = {"n_sondes": len(per), "n_band_means": sum(len(v) for v in per.values())}
+    n = np.array([len(v) for v in per.values()], float)
+    for j, (key, nominal) in enumerate((("68", 0.68), ("95", 0.95))):
+        hits = np.array([sum(x[j] for x in v) for v in per.values()], float)
+        share = hits.sum() / n.sum()
+        # the ratio estimator's clustered SE; at least the binomial SE of the nominal share
+        g = len(n)
+        se = np.sqrt(g / (g - 1) * np.sum((hits - share * n) ** 2)) / n.sum()
+        se = max(se, np.sqrt(nominal * (1 - nominal) / n.sum()))
+        out[f"z_{key}"] = float((share - nominal) / se)
+    out["under_covered"] = bool(min(out["z_68"], out["z_95"]) < -Z_COVERAGE)
+    return out
+
+
+def _within_layer(x, key):
+    """``x`` minus its mean over the samples of the same ``key`` (type and height layer)."""
+    _, inv = np.unique(key, return_inverse=True)
+    return x - (np.bincount(inv, x) / np.bincount(inv))[inv]
+
+
+def _scan_arrays(parts):
+    """The pooled samples of ``parts`` (``[(S, resid, fall_speed)]``, distinct sondes): residual,
+    time, layer-and-type key, sonde cluster, sonde mean fall speed and launch order."""
+    types = sorted({i.type_label for S, _, _ in parts for i in S.sondes})
+    infos = [(k, i) for k, (S, _, _) in enumerate(parts) for i in S.sondes]
+    rank = {(k, i.index): n for n, (k, i) in enumerate(
+        sorted(infos, key=lambda ki: (ki[1].meta.get("date", ""), ki[1].source_file)))}
+    cols = {c: [] for c in ("r", "t", "key", "cl", "v", "order")}
+    base = 0
+    for k, (S, resid, fs) in enumerate(parts):
+        r = np.asarray(resid, float)
+        fs = np.asarray(fs, float)
+        n_s = len(S.sondes) or 1
+        typ = np.zeros(n_s, np.int64)
+        vm, order = np.full(n_s, np.nan), np.zeros(n_s)
+        for i in S.sondes:
+            typ[i.index] = types.index(i.type_label)
+            sel = S.sonde == i.index
+            vm[i.index] = np.nanmean(fs[sel]) if sel.any() else np.nan
+            order[i.index] = rank[(k, i.index)]
+        ok = np.isfinite(r) & (S.t >= T_MIN_S) & np.isfinite(vm[S.sonde])
+        cols["r"].append(r[ok])
+        cols["t"].append(S.t[ok])
+        cols["key"].append(np.floor(S.z[ok] / SCAN_LAYER_M).astype(np.int64)
+                           * (len(types) + 1) + typ[S.sonde[ok]])
+        cols["cl"].append(base + S.sonde[ok])
+        cols["v"].append(vm[S.sonde[ok]])
+        cols["order"].append(order[S.sonde[ok]])
+        base += n_s
+    return {c: np.concatenate(v) for c, v in cols.items()}
+
+
+def residual_scan(parts) -> list:
+    """Slopes of the residual (measured - model, m/s) against covariates within height layers
+    and sonde types, each with its sonde-clustered ``z`` (a sonde is one cluster).
+    ``parts``: ``[(samples, residual, model fall speed)]``, e.g. the fitting sondes' cross-
+    validated residual and the held-out sondes' (distinct sondes: pooled)."""
+    a = _scan_arrays(parts)
+    if a["r"].size < 100 or np.unique(a["cl"]).size < 4:
+        return []
+    covs = {"time since release (s)": (a["t"], 100.0, "per 100 s"),
+            "sonde's mean fall speed (m/s)": (a["v"], 1.0, "per m/s"),
+            "launch order (sondes)": (a["order"], 10.0, "per 10 sondes")}
+    rr = _within_layer(a["r"], a["key"])
+    cl = np.unique(a["cl"], return_inverse=True)[1]
+    out = []
+    for name, (x, unit, label) in covs.items():
+        xx = _within_layer(np.asarray(x, float), a["key"])
+        sxx = float(xx @ xx)
+        if not np.isfinite(sxx) or sxx <= 1e-12 * max(xx.size, 1):
+            continue
+        b = float(xx @ rr) / sxx
+        g = np.bincount(cl, xx * (rr - b * xx))
+        G = g.size
+        se = float(np.sqrt(G / (G - 1) * np.sum(g * g)) / sxx)
+        z = b / se if se > 0 else 0.0
+        out.append({"covariate": name, "slope_ms": b * unit, "unit": label,
+                    "se_ms": se * unit, "z": z, "flagged": bool(abs(z) > Z_FLAG),
+                    "n_sondes": int(G)})
+    return out
+
+
+def verdict(final_effects, alternatives, coverage, scan) -> dict:
+    """The loop's statement about its own answer (see the module docstring)."""
+    named = list(final_effects)
+    flagged = [s for s in scan if s["flagged"]]
+    bits = [("named: " + ", ".join(named)) if named else "nothing beyond the file's model"]
+    for a in alternatives:
+        bits.append(f"the data cannot tell {a['replace']} from {a['by']}: both fit equally, "
+                    "both are in the report")
+    adequate = None
+    if coverage is not None:
+        adequate = not coverage["under_covered"]
+        if coverage["under_covered"]:
+            bits.append(f"the held-out sondes stray further than the stated intervals allow "
+                        f"({coverage['share_inside_68']:.0%} inside 68 %, z = "
+                        f"{coverage['z_68']:+.1f}; {coverage['share_inside_95']:.0%} inside "
+                        f"95 %, z = {coverage['z_95']:+.1f}): an effect no "
+                        "candidate has is likely, and the named effects are the nearest "
+                        "candidates, not an established mechanism")
+    else:
+        bits.append("no held-out test of the stated intervals (fewer than 3 held-out sondes)")
+    if scan and not flagged:
+        top = max(scan, key=lambda s: abs(s["z"]))
+        bits.append(f"no residual trend within height layers beyond {Z_FLAG:g} SEs (largest: "
+                    f"{top['covariate']}, z = {top['z']:+.1f}, {top['n_sondes']} sondes); a "
+                    "mechanism outside the candidates that mimics the named ones is not "
+                    "excluded at this batch size")
+    for s in flagged:
+        adequate = False
+        bits.append(f"the residual at a given height still depends on {s['covariate']} "
+                    f"({s['slope_ms']:+.3f} m/s {s['unit']}, z = {s['z']:+.1f}), which no "
+                    "effect of the model explains")
+    return {"named": named, "model_adequate": adequate,
+            "alternatives": [(a["replace"], a["by"]) for a in alternatives],
+            "coverage": coverage, "residual_scan": scan, "statement": "; ".join(bits) + "."}
