@@ -135,7 +135,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         for item in st["law"].unused_by_replay():
             log.warning("drag_law.yaml: not used by the replay: %s", item)
     check_writable(out_dir, (str(cfg.output.json), str(cfg.output.netcdf)), claim=True)
-    n_stages = 5 + bool(cfg.baseline == "aspen" and cfg.drag_law.kind != "aspen")
+    n_stages = 4 + bool(cfg.baseline == "aspen" and cfg.drag_law.kind != "aspen")
     with progress.Stages(n_stages, desc="dropjax-replay") as stages:
         return _run(cfg, out_dir, st, stages)
 
@@ -146,6 +146,7 @@ def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
     from dropjax import fall, io, sanity
     from dropjax.output import write_atomic, write_json_atomic
     from dropjax.replay import build_batch, compare, fly
+    from dropjax.replay.batch import compile_fly
     from dropjax.replay import output as rout
     from dropjax.simconfig import ConfigError
     from dropjax.sounding import SoundingError
@@ -180,13 +181,12 @@ def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
     log.info("%d sondes to replay (%d files rejected), %d saved samples each, model=%s, "
              "drag law %s", batch.n, len(rejected), batch.n_save, st["model"], _law_name(cfg))
     t1 = time.perf_counter()
-    with stages("compile and fly"):
-        traj = jax.block_until_ready(fly(batch, st["law"]))
+    with stages("compile and fly"):   # compiled ahead of time: one flight, timed apart
+        run_fly, t_compile = compile_fly(batch, st["law"])
+        t2 = time.perf_counter()
+        traj = jax.block_until_ready(run_fly())
+    timing["replay_s"] = round(time.perf_counter() - t2, 3)
     timing["compile_and_replay_s"] = round(time.perf_counter() - t1, 3)
-    t1 = time.perf_counter()
-    with stages("fly"):
-        traj = jax.block_until_ready(fly(batch, st["law"]))
-    timing["replay_s"] = round(time.perf_counter() - t1, 3)
     with stages("compare"):
         result = compare(batch, traj)
     meta = {"drag_law": _law_name(cfg), "model": st["model"], "density": st["fall"].humidity,
@@ -201,15 +201,17 @@ def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
                 "series": b["series"]}
     _check_results(result, cfg)
     s = result["summary"]
-    log.info("vz RMS %s m/s, mean residual %s m/s, median |fall-time error| %s %%%s",
-             _f(s["vz_rms_ms"]), _f(s["vz_mean_residual_ms"], "+.3f"),
+    log.info("vz RMS %s m/s, mean fall-speed residual (measured - model, + falls faster) %s "
+             "m/s, median |fall-time error| %s %%%s",
+             _f(s["vz_rms_ms"]), _f(s["fall_speed_mean_residual_ms"], "+.3f"),
              _f(s["fall_time_abs_err_pct_median"], ".2f"),
              f" ({s['n_not_landed']} of {s['n_sondes']} simulated sondes had not landed)"
              if s.get("n_not_landed") else "")
     if base:
         b = base["summary"]
         log.info("  (ASPEN's law: vz RMS %s m/s, mean %s, fall time %s %%)", _f(b["vz_rms_ms"]),
-                 _f(b["vz_mean_residual_ms"], "+.3f"), _f(b["fall_time_abs_err_pct_median"], ".2f"))
+                 _f(b["fall_speed_mean_residual_ms"], "+.3f"),
+                 _f(b["fall_time_abs_err_pct_median"], ".2f"))
     with stages("write"):
         write_atomic(rout.replay_dataset(batch, result, meta), out_dir / cfg.output.netcdf)
         figs = []

@@ -136,6 +136,22 @@ def build_batch(datasets, *, model: str = "point", settings: FallSettings = Fall
                        n_save=n_save, interp=interp, rejected=rejected, settings=settings)
 
 
+def compile_fly(batch: ReplayBatch, law=None):
+    """`fly(batch, law)` compiled ahead of time: `(run, seconds to compile)`, `run()` the
+    flight. The app times compilation and the flight apart with ONE flight (it flew twice,
+    the first flight only to compile: at 1,000 sondes a wasted replay)."""
+    import time
+
+    drag = laws_for(batch.falls, law, dtype=batch.params.mass.dtype)
+    params = dataclasses.replace(batch.params, drag=drag)
+    args = (params, batch.wind, batch.t_release, batch.release, batch.z_ground, batch.dt)
+    t0 = time.perf_counter()
+    compiled = integrate.simulate_batch.lower(
+        batch.model, *args, n_inner=batch.n_inner, n_save=batch.n_save, interp=batch.interp,
+        checkpoint=False).compile()
+    return (lambda: compiled(*args)), time.perf_counter() - t0
+
+
 def fly(batch: ReplayBatch, law=None, *, checkpoint: bool = False, drag=None):
     """Integrate every sonde of `batch` under `law` (a `DragLaw`, a `DragLawFile`, or None for
     each file's constant CD) in one jitted call. `drag`: an already stacked `DragLaw` (as the
