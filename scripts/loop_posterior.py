@@ -26,10 +26,19 @@ def _loop(name: str, tmp: str):
     from dropjax.loop import CriterionSettings, LoopSettings, run_loop
     from dropjax.loop.scenarios import write_scenario
 
-    if name == "real_halo2024":
-        return run_loop(f"{REAL}/HALO/2024*/Level_1/*QC.nc",
-                        [f"{REAL}/HALO/2020*/Level_1/*QC.nc", f"{REAL}/P3/2020*/Level_1/*QC.nc"],
-                        LoopSettings(), log=lambda *a: None)
+    if name == "real_halo2024":   # the README's command: the app's default settings
+        from importlib.resources import files
+
+        from omegaconf import OmegaConf
+
+        from dropjax.apps.loop import settings_from_config
+
+        cfg = OmegaConf.load(files("dropjax.configs") / "loop.yaml")
+        cfg.pop("hydra", None)   # the run folder's ${now:...} needs Hydra; not used here
+        cfg.data = f"{REAL}/HALO/2024*/Level_1/*QC.nc"
+        cfg.holdout = [f"{REAL}/HALO/2020*/Level_1/*QC.nc", f"{REAL}/P3/2020*/Level_1/*QC.nc"]
+        return run_loop(cfg.data, list(cfg.holdout), settings_from_config(cfg),
+                        log=lambda *a: None)
     fit, hold = write_scenario(name, tmp, 1)
     return run_loop(str(fit / "*QC.nc"), hold, LoopSettings(criterion=CriterionSettings(folds=3)),
                     log=lambda *a: None)

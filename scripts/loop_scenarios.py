@@ -42,7 +42,10 @@ def run(seeds, only=None, scenarios=SCENARIOS) -> list[dict]:
                          for t, e in res.drag_law.laws.items()},
                 "recovered": recovered(name, res), "seconds": time.perf_counter() - t0,
                 "alternatives": [(a["replace"], a["by"]) for a in r["alternatives"]],
-                "predictive_check": r["predictive_check"].get("heldout")})
+                "predictive_check": r["predictive_check"].get("heldout"),
+                "verdict": {k: r["verdict"][k] for k in ("model_adequate", "statement")},
+                "scan_max_z": max((abs(x["z"]) for x in r["verdict"]["residual_scan"]),
+                                  default=None)})
             print(f"{name:22s} seed {seed}: {final} (added {added}, removed "
                   f"{r['effects_removed']}; "
                   f"{'blind' if name in BLIND else 'right' if rows[-1]['right'] else 'WRONG'})"
@@ -72,7 +75,9 @@ def table(rows, seeds) -> str:
             law += "; w profile within " + ", ".join(
                 f"{r['recovered']['w_max_abs_err_ms']:.2f}" for r in rs) + " m/s (seeds; "
             law += ", ".join(f"{r['recovered']['w_max_abs_err_all_sondes_ms']:.2f}"
-                             for r in rs) + " where every sonde falls)"
+                             for r in rs) + " where every sonde falls; truth inside +-2 "
+            law += "stated SE in " + ", ".join(f"{r['recovered']['w_inside_2se_share']:.0%}"
+                                              for r in rs) + " of the layers)"
         if rec.get("w_max_abs_ms") is not None:
             law += f"; largest |w| {rec['w_max_abs_ms']:.2f} m/s"
         if "q_sd" in rec:
@@ -88,8 +93,9 @@ def blind_table(rows) -> str:
     """What the loop says on batches with an effect none of its candidates has."""
     lines = ["## Effects no candidate has (what the loop says)", "",
              ("| batch (hidden) | seed | final model | alternatives named | held-out RMS "
-              "before -> after | drag law | held-out band means inside 68 % / 95 % |"),
-             "|---|---|---|---|---|---|---|"]
+              "before -> after | drag law | held-out band means inside 68 % / 95 % | "
+              "verdict: adequate? (largest residual-scan z) |"),
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         law = "; ".join(f"{t}: cd_scale {e['cd_scale']:.3f}" + (f", beta {e['beta']:.2f}"
                                                                if e["beta"] else "")
@@ -100,7 +106,8 @@ def blind_table(rows) -> str:
         alts = ", ".join(f"{a} or {b}" for a, b in r["alternatives"]) or "-"
         lines.append(f"| {r['description']} | {r['seed']} | {', '.join(r['final']) or 'nothing'}"
                      f" | {alts} | {r['rms_before_ms']:.3f} -> {r['rms_after_ms']:.3f} | {law} |"
-                     f" {cov} |")
+                     f" {cov} | {r['verdict']['model_adequate']} ({r['scan_max_z'] or 0:.1f})"
+                     " |")
     return "\n".join(lines) + "\n"
 
 

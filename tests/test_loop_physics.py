@@ -188,3 +188,23 @@ def test_a_transient_whose_time_scale_hits_its_bound_is_implausible():
     assert eff.implausible(m, None) == ""
     m.shared["release_transient"] = np.array([0.3, np.log(60.0)])
     assert "runs into the bound" in eff.implausible(m, None)
+
+
+def test_the_w_profiles_law_part_is_the_laws_error_on_the_layer_fall_speed():
+    """A drag scale c on m/(CD A) moves V by sqrt(c): an SD s of log c is an SD V s / 2 of
+    every layer's w, the same error for the whole column."""
+    from dropjax.io.synthetic import synthetic_fall
+    from dropjax.loop.report import _law_part_of_w, w_profile
+
+    S, _ = build_samples([synthetic_fall(None, seed=k, z0=4000.0) for k in range(4)])
+    st = EffectSettings(z_top_m=5000.0)
+    m = Model(settings=st, effects=["drag_scale"], shared={"drag_scale": np.array([0.05])})
+    li = np.clip((S.z // st.layer_m).astype(int), 0, st.n_layers() - 1)
+    var = _law_part_of_w(m, S, li, (["drag_scale.log_c"], np.array([[0.01 ** 2]])))
+    V = predict(m, S)
+    for k in np.unique(li):
+        assert np.sqrt(var[k]) == pytest.approx(0.5 * 0.01 * V[li == k].mean(), rel=1e-4)
+    wp = w_profile(m, S, (["drag_scale.log_c"], np.array([[0.01 ** 2]])))
+    se, law, tot = (np.array(wp[k], float) for k in ("se_ms", "se_law_ms", "se_total_ms"))
+    assert tot == pytest.approx(np.sqrt(se ** 2 + law ** 2))
+    assert np.all(w_profile(m, S)["se_law_ms"] == np.zeros(len(wp["z_m"])))

@@ -137,6 +137,11 @@ def test_app_writes_report_netcdf_and_figures_and_lists_bad_files(folder, tmp_pa
     # a standard deviation of 0.2 sqrt(2 x 20 / (3 x 250)) = 0.046 m/s: 3 sigma
     assert abs(rep["summary"]["vz_mean_residual_ms"]) < 3 * 0.2 * np.sqrt(40.0 / 750.0)
     assert rep["baseline"]["summary"]["vz_mean_residual_ms"] < -0.3
+    # one sign for the fall speed everywhere: measured minus model, + = falls faster (the
+    # 12 % heavier sondes fall faster than ASPEN's law says, as the loop reports them)
+    b = rep["baseline"]["summary"]
+    assert b["fall_speed_mean_residual_ms"] == pytest.approx(-b["vz_mean_residual_ms"])
+    assert b["fall_speed_mean_residual_ms"] > 0.3
     assert rep["summary"]["fall_time_abs_err_pct_median"] < \
         0.5 * rep["baseline"]["summary"]["fall_time_abs_err_pct_median"]
     for s in rep["sondes"]:

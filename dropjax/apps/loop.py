@@ -217,7 +217,8 @@ def _main(cfg: DictConfig) -> None:
         return "-" if x is None else f"{x:+.2f}"
 
     for b in report.get("heldout_by_band", []):
-        log.info("  %4.0f-%2.0f km (%d sondes): mean residual %s (ASPEN) -> %s (shared law only)"
+        log.info("  %4.0f-%2.0f km (%d sondes): mean fall-speed residual (measured - model, + "
+                 "falls faster) %s (ASPEN) -> %s (shared law only)"
                  " / %s (with per-sonde terms) m/s", *b["band_km"], b["n_sondes"],
                  ms(b["before_mean_ms"]), ms(b["shared_only_mean_ms"]),
                  ms(b["with_per_sonde_terms_mean_ms"]))

@@ -3,8 +3,10 @@
 The fall speed is compared at the same HEIGHT (the simulated vz interpolated to each measured
 sample's height): the drag law is a function of the air the sonde is in, so a height match
 keeps a fall-speed error from turning into a time shift. Positions are compared at the same
-TIME since the first usable sample. Residuals are measured minus simulated; a negative vz
-residual means the real sonde falls faster than the model.
+TIME since the first usable sample. Residuals are measured minus simulated: ``vz_*`` of vz
+(positive up: a negative vz residual means the real sonde falls faster than the model), and
+``fall_speed_*`` of the fall speed (positive down), the sign the loop and the retrieval use
+(+ = falls faster than the model).
 """
 from __future__ import annotations
 
@@ -53,6 +55,7 @@ def band_table(z, resid, band_m: float = BAND_M, z_max: float | None = None) -> 
         r = resid[m]
         rows.append({"z_bottom_m": float(lo), "z_top_m": float(hi), "n_samples": int(m.sum()),
                      "vz_mean_residual_ms": float(np.mean(r)),
+                     "fall_speed_mean_residual_ms": float(-np.mean(r)),
                      "vz_rms_ms": float(np.sqrt(np.mean(r * r)))})
     return rows
 
@@ -86,6 +89,8 @@ def compare(batch, traj) -> dict:
                                   if np.isfinite(t_sim) else None),
             "vz_rms_ms": float(np.sqrt(np.mean(resid[ok] ** 2))) if ok.any() else None,
             "vz_mean_residual_ms": float(np.mean(resid[ok])) if ok.any() else None,
+            # the loop's sign: measured minus model FALL SPEED (positive down), + = falls faster
+            "fall_speed_mean_residual_ms": float(-np.mean(resid[ok])) if ok.any() else None,
             "z_rms_err_m": float(np.sqrt(np.mean(dz[oz] ** 2))) if oz.any() else None,
             "drift_rms_err_m": float(np.sqrt(np.mean(dh[oh] ** 2))) if oh.any() else None,
             "drift_final_err_m": float(dh[oh][-1]) if oh.any() else None,
@@ -104,6 +109,7 @@ def compare(batch, traj) -> dict:
         "n_not_landed": int(sum(not s["landed"] for s in sondes)),
         "vz_rms_ms": float(np.sqrt(np.mean(r_all ** 2))),
         "vz_mean_residual_ms": float(np.mean(r_all)),
+        "fall_speed_mean_residual_ms": float(-np.mean(r_all)),
         "vz_rms_median_of_sondes_ms": float(np.median([s["vz_rms_ms"] for s in sondes
                                                        if s["vz_rms_ms"] is not None])),
         "fall_time_abs_err_pct_median": float(np.median(errs)) if errs else None,

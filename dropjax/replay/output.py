@@ -67,7 +67,11 @@ def replay_dataset(batch, result: dict, meta: dict) -> xr.Dataset:
     for key, units, long in (("fall_time_measured_s", "s", "measured free-fall time"),
                              ("fall_time_simulated_s", "s", "simulated free-fall time"),
                              ("vz_rms_ms", "m s-1", "RMS vz residual at the same height"),
-                             ("vz_mean_residual_ms", "m s-1", "mean vz residual")):
+                             ("vz_mean_residual_ms", "m s-1",
+                              "mean vz residual, measured minus model vz (vz positive up)"),
+                             ("fall_speed_mean_residual_ms", "m s-1",
+                              "mean fall-speed residual, measured minus model fall speed "
+                              "(positive down: + falls faster than the model; the loop's sign)")):
         vals = np.array([np.nan if s[key] is None else s[key] for s in sondes], float)
         ds[key] = ("trajectory", vals, {"units": units, "long_name": long})
     ds["sonde_type"] = ("trajectory", np.array([s["sonde_type"] for s in sondes]),
