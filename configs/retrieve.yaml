@@ -25,7 +25,8 @@ uncertainty:
   p_sigma_pa: 40.0     # sensor pressure bias, 1 sigma (Vaisala RD41: 0.4 hPa)
   t_sigma_k: 0.2       # sensor temperature bias, 1 sigma (Vaisala RD41: 0.2 K)
 checks:
-  fall_time: true      # fall-time closure through the replay's integrator (still air)
+  fall_time: quadrature  # fall-time closure: quadrature (T = sum dz / V_law at terminal speed,
+                       # free) | replay (flown by the replay's RK4; minutes for 1,000 sondes) | none
 grid:
   dz_m: 10.0           # gridded.nc: the common altitude grid (pydropsonde Level 3 uses 10 m)
   max_gap_m: 50.0      # gaps in a sonde's record longer than this stay NaN on the grid
@@ -36,10 +37,13 @@ samples:
   humidity: dry        # density of the drag law: dry (ASPEN's p / (287.0 T)) | moist
 
 figures: true
+figures_max_sondes: 10  # per-sonde figures for the first this many sondes (the batch figure always)
 output:
   json: retrieve.json
   folder: sondes       # one CF netCDF per sonde, in this subfolder
   gridded: gridded.nc  # all sondes on the altitude grid, dims (sonde_id, altitude)
+  sonde_format: netcdf3  # per-sonde files: netcdf3 (64-bit offset, 4x faster to write: 1,000
+                       # sondes) | netcdf4 (HDF5, as pydropsonde writes); both CF, both xarray
 
 hydra:
   callbacks:

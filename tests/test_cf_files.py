@@ -82,8 +82,8 @@ def test_file_opens_and_every_variable_is_described(files, kind):
     with xr.open_dataset(files[kind]) as ds:
         assert ds.attrs["Conventions"].startswith("CF-"), kind
         for name, var in ds.variables.items():
-            if var.dtype.kind in "US" or name in ds.dims and var.dtype.kind in "iu":
-                continue  # ids and indices
+            if var.dtype.kind in "USO" or name in ds.dims and var.dtype.kind in "iu":
+                continue  # ids (O: a string read back from netCDF3) and indices
             a = var.attrs
             assert "long_name" in a or "standard_name" in a, (kind, name)
             assert "units" in a or var.dtype.kind == "M" or "units" in var.encoding, (kind, name)

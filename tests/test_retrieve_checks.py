@@ -23,11 +23,28 @@ def heavy():
             for s in range(3)]
 
 
+def test_fall_time_quadrature_sees_the_drag_error_and_vanishes_for_the_right_law(heavy):
+    """ASPEN's law makes them fall sqrt(1.1) x slower than they do: its fall time is
+    100 (sqrt(1.1) - 1) = +4.88 % too long; the law with cd_scale 1/1.1 closes to 0. The
+    generator steps z explicitly (z_i+1 = z_i + dt vz_i, the left point), the quadrature takes
+    the trapezoid: they differ by at most 100 x 1/2 max|dz| max|d ln V / dz| per cent."""
+    right = fall.DragLaw.make(1 / C, 0.0, reynolds=True)
+    for d in heavy:
+        ra = retrieve_sonde(d, fall.DragLaw.paper(), None, ST)
+        a = chk.fall_time_quadrature(ra, "conventional")
+        r = chk.fall_time_quadrature(retrieve_sonde(d, right, None, ST), "eq19_no_accel")
+        lnv = np.log(ra["w_conventional"] - ra["vz"])
+        dz = np.abs(np.diff(ra["z"]))
+        bound = 100 * 0.5 * dz.max() * np.max(np.abs(np.diff(lnv)) / dz) * np.sqrt(C)
+        assert bound < 0.05
+        assert a == pytest.approx(100 * (np.sqrt(C) - 1), abs=bound)
+        assert r == pytest.approx(0.0, abs=bound)
+
+
 @pytest.mark.slow   # the replay's compile: ~10 s on the shared machine
 def test_fall_time_closure_sees_the_drag_error_and_vanishes_for_the_right_law(heavy):
-    """ASPEN's law makes them fall sqrt(1.1) x slower than they do: its fall time is
-    100 (sqrt(1.1) - 1) = +4.88 % too long; the law with cd_scale 1/1.1 closes to 0 (the
-    replay's RK4 from release at the measured speed; 0.1 point for the release transient)."""
+    """The same flown by the replay's RK4 from release at the measured speed (0.1 point for
+    the release transient): the quadrature's terminal-speed fall is the replay's."""
     fs = FallSettings(min_samples=10)
     ft = chk.fall_times(heavy, {"right": fall.DragLaw.make(1 / C, 0.0, reynolds=False),
                                 "aspen": None}, fs)

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+from dropjax.configs import compose
 
 from dropjax import fall, io
-from dropjax.configs import compose
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "pydropsonde_example"
 RD41 = "sonde_params={mass_kg: 0.32, chute_area_m2: 0.09, drag_coef: 0.61}"
@@ -30,9 +30,9 @@ def l2_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("l2")
     l2 = DATA / "HALO" / "20200119" / "Level_2"    # a folder: its names need no quoting
     qc = sorted(DATA.glob("HALO/20200119/Level_1/*QC.nc"))[0]
-    rep_l2 = run(compose("retrieve", [f"data={l2}", "kind=level2", RD41, "figures=false",
-                                      "checks.fall_time=false"]), tmp / "l2")
-    rep_qc = run(compose("retrieve", [f"data={qc}", "figures=false", "checks.fall_time=false"]),
+    rep_l2 = run(compose("retrieve", [f"data={l2}", "kind=level2", RD41, "figures=false"]),
+                 tmp / "l2")
+    rep_qc = run(compose("retrieve", [f"data={qc}", "figures=false", "checks.fall_time=none"]),
                  tmp / "qc")
     return rep_l2, rep_qc, tmp
 
@@ -51,7 +51,7 @@ def test_a_real_level2_file_gives_the_w_of_its_qc_file(l2_run):
 
 
 def test_checks_and_uncertainty_parts_in_retrieve_json(l2_run):
-    rep, _, tmp = l2_run
+    _, _, tmp = l2_run
     saved = json.loads((tmp / "l2" / "retrieve.json").read_text())
     for key in ("checks", "checks_aspen"):
         assert {"surface_w_z_rms", "w_trend_ms_per_km", "w_trend_sigma_ms_per_km"} <= set(
@@ -59,8 +59,10 @@ def test_checks_and_uncertainty_parts_in_retrieve_json(l2_run):
         c = saved["sondes"][0][key]
         assert set(c) == {"surface_w_ms", "surface_w_sigma_ms", "fall_time_err_pct",
                           "fall_time_err_sigma_pct"}
-        assert c["surface_w_ms"] is not None and c["surface_w_sigma_ms"] > 0  # reached the sea
-        assert c["fall_time_err_pct"] is None       # checks.fall_time=false: not flown
+        assert all(v is not None for v in c.values())   # it reached the sea
+    # ASPEN's constant CD is slow for an RD41: its fall lasts longer than the sonde's
+    assert saved["sondes"][0]["checks_aspen"]["fall_time_err_pct"] > 0
+    assert saved["fall_time_method"] == "quadrature"
     assert saved["drag_law"].startswith("aspen") and saved["fall_source"] == "hydrostatic"
     assert set(saved["uncertainty"]["correlation"]) == {"noise", "law", "scatter", "density"}
     b = saved["bands"][0]["w_batch_mean_sigma_ms"]["eq19"]
@@ -123,7 +125,7 @@ def test_kind_both_counts_one_sonde_once(tmp_path):
 
     folder = DATA / "HALO" / "20200119"
     rep = run(compose("retrieve", [f"data={folder}", "kind=both", RD41, "figures=false",
-                                   "checks.fall_time=false"]), tmp_path / "out")
+                                   "checks.fall_time=none"]), tmp_path / "out")
     assert len(rep["sondes"]) == 1
     assert rep["sondes"][0]["file_kind"] == "aspen_qc"
     (d,) = rep["duplicates"]
@@ -160,6 +162,7 @@ def test_the_app_reports_the_fall_time_closure_of_a_level2_sonde(tmp_path):
     from dropjax.apps.retrieve import run
 
     rep = run(compose("retrieve", [f"data={DATA / 'HALO' / '20200119' / 'Level_2'}",
-                                   "kind=level2", RD41, "figures=false"]), tmp_path / "out")
+                                   "kind=level2", RD41, "figures=false",
+                                   "checks.fall_time=replay"]), tmp_path / "out")
     c = rep["sondes"][0]["checks_aspen"]
     assert c["fall_time_err_pct"] > 0 and c["fall_time_err_sigma_pct"] > 0

@@ -66,6 +66,8 @@ def settings(cfg):
                           t_sigma_k=ck.number("uncertainty.t_sigma_k", allow_zero=True))
     scatter = _auto_or_number(ck, "uncertainty.scatter_sd_log_cd")
     grid = (ck.number("grid.dz_m"), ck.number("grid.max_gap_m"))
+    ck.number("figures_max_sondes", allow_zero=True)
+    ck.choice("output.sonde_format", ("netcdf3", "netcdf4"))
     law = None
     kind = ck.choice("drag_law.kind", ("paper", "aspen", "fitted"))
     if kind == "fitted":
@@ -88,8 +90,8 @@ def settings(cfg):
     sp = OmegaConf.to_container(cfg.sonde_params) if cfg.sonde_params is not None else None
     ck.errors += sanity.sonde_params_errors(sp)
     ck.fail_if_any()
-    return st, law, sp, {"scatter": scatter, "fall_time": bool(cfg.checks.fall_time),
-                         "grid": grid}
+    ck.choice("checks.fall_time", ("quadrature", "replay", "none"))
+    return st, law, sp, {"scatter": scatter, "grid": grid}
 
 
 def check_settings(cfg) -> None:
@@ -165,18 +167,18 @@ def one_per_sonde(sondes: list, prefer: str, window_s: float = 60.0) -> tuple[li
             return None
 
     groups: list[list] = []
+    by_id: dict[str, list[list]] = {}   # sonde id -> its groups (no quadratic search)
     for ds in sondes:
         sid, t = str(ds.attrs.get("sonde_id", "")), t_of(ds)
-        for g in groups:
-            g0 = g[0]
-            t0 = t_of(g0)
-            if (sid and sid == str(g0.attrs.get("sonde_id", "")) and t is not None
-                    and t0 is not None and abs((t - t0) / np.timedelta64(1, "s")) <= window_s
+        for g in by_id.get(sid, []) if sid and t is not None else []:
+            t0 = t_of(g[0])
+            if (t0 is not None and abs((t - t0) / np.timedelta64(1, "s")) <= window_s
                     and all(x.attrs.get("file_kind") != ds.attrs.get("file_kind") for x in g)):
                 g.append(ds)
                 break
         else:
             groups.append([ds])
+            by_id.setdefault(sid, []).append(groups[-1])
     kept, dups = [], []
     for g in groups:
         g = sorted(g, key=key)
@@ -233,10 +235,18 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 
     from dropjax import io
     from dropjax.output import write_atomic, write_json_atomic
-    from dropjax.retrieve import (RetrievalError, band_coverage, bands, figures,
-                                  gridded_dataset, retrieve_sonde, sonde_dataset)
+    from dropjax.retrieve import (
+        RetrievalError,
+        band_coverage,
+        bands,
+        figures,
+        gridded_dataset,
+        retrieve_sonde,
+        sonde_dataset,
+    )
     from dropjax.retrieve import checks as chk
     from dropjax.retrieve import uncertainty as unc
+    from dropjax.retrieve.layout import write_sonde_file
     from dropjax.simconfig import ConfigError, check_writable
     from dropjax.sounding import FallSettings
 
@@ -301,7 +311,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     # the independent checks
     ft = {"law": {}, "aspen": {}}
     t_ft = time.perf_counter()
-    if extra["fall_time"]:
+    how = str(cfg.checks.fall_time)
+    if how == "replay":
         fs = FallSettings(skip_start_s=st.skip_start_s, min_fall_speed=st.min_fall_speed,
                           min_samples=st.min_samples, humidity=st.humidity, r_dry=st.r_dry)
         from dropjax.retrieve.sonde import fall_velocity
@@ -309,6 +320,11 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         vzs = [fall_velocity(ds, st.fall_source, st.period_s, st.max_gap_s, st.r_dry, st.g)
                for ds in used]
         ft = chk.fall_times(used, {"law": law, "aspen": None}, fs, vz=vzs)
+    elif how == "quadrature":
+        ft = {"law": {i: chk.fall_time_quadrature(r, "eq19_no_accel")
+                      for i, r in enumerate(rows)},
+              "aspen": {i: chk.fall_time_quadrature(r, "conventional")
+                        for i, r in enumerate(rows)}}
     t_ft = time.perf_counter() - t_ft
     per = {"eq19": [], "conventional": []}
     for i, r in enumerate(rows):
@@ -320,7 +336,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         ds_out = sonde_dataset(r, None, meta)
         for key, val in c.items():
             ds_out.attrs[f"check_{key}"] = "null" if val is None else float(val)
-        write_atomic(ds_out, path)
+        write_sonde_file(ds_out, path, str(cfg.output.sonde_format))
         sondes.append({**r["info"], "file": str(path), "bands": bands([r]),
                        "checks": c, "checks_aspen": ca})
     grid_path = out_dir / str(cfg.output.gridded)
@@ -329,7 +345,11 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     figs = []
     if cfg.figures:
         try:
-            figs = figures(rows, table, out_dir, label)
+            n_fig = int(cfg.figures_max_sondes)
+            if len(rows) > n_fig:
+                log.info("figures: per-sonde figures for the first %d of %d sondes "
+                         "(figures_max_sondes)", n_fig, len(rows))
+            figs = figures(rows, table, out_dir, label, max_sondes=n_fig)
         except Exception as err:  # a figure must not cost the report
             log.warning("figures failed: %s", err)
     checks = chk.batch_checks(rows, "eq19", per["eq19"])
@@ -337,6 +357,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     rep = {"bands": table, "band_m": 1000.0, "sondes": sondes, "rejected": rejected,
            "duplicates": duplicates, "drag_law": label, "drag_law_kind": str(cfg.drag_law.kind),
            "fall_source": st.fall_source, "scatter_sd_log_cd": scatter_sd,
+           "fall_time_method": str(cfg.checks.fall_time),
            "checks": checks, "checks_aspen": checks_aspen,
            "coverage": band_coverage(rows),
            "uncertainty": {"parts": list(unc.PARTS), "correlation": unc.CORRELATION,

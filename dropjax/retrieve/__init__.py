@@ -15,8 +15,14 @@
 from .derivatives import derivative_noise_gain, smooth_and_derivative
 from .layout import gridded_dataset, sonde_dataset
 from .report import BAND_M, band_coverage, bands, figures
-from .sonde import (FALL_SOURCES, U_METHODS, W_METHODS, RetrievalError, RetrieveSettings,
-                    retrieve_sonde)
+from .sonde import (
+                    FALL_SOURCES,
+                    U_METHODS,
+                    W_METHODS,
+                    RetrievalError,
+                    RetrieveSettings,
+                    retrieve_sonde,
+)
 
 __all__ = ["retrieve_sonde", "RetrieveSettings", "RetrievalError", "W_METHODS", "U_METHODS",
            "FALL_SOURCES", "smooth_and_derivative", "derivative_noise_gain", "bands",

@@ -7,11 +7,15 @@ is right for the sondes at hand (issue 23):
   (its lowest sample below `SURFACE_REACH_M`), with its 1-sigma (`uncertainty.mean_sigma`: the
   correlated parts whole, the noise averaged down). w vanishes at the sea, so over sondes
   `surface_w_z_rms` = RMS(surface_w / sigma) is near 1 when the stated uncertainty is honest.
-- `fall_time`: the law's still-air fall integrated from the first retrieved sample to the last
-  (the replay's integrator, `dropjax.replay.fly`, with no air motion) against the measured
-  duration: `fall_time_err_pct` = 100 (simulated - measured) / measured (positive: the law
-  falls too slowly), its sigma from the drag and density parts (dT / T = -<dV / V>_t; the
-  noise averages out; a sonde's fall-mean air motion, a few cm/s, is left out).
+- `fall_time`: the law's still-air fall from the first retrieved sample to the last against
+  the measured duration: `fall_time_err_pct` = 100 (law - measured) / measured (positive: the
+  law falls too slowly). `fall_time_quadrature` (default): at its terminal speed, the time to
+  fall the sonde's GPS heights, T = sum dz / V_law(z), with the V of the retrieval (no second
+  integrator; O(n) per sonde, so 1,000 sondes cost nothing); `fall_times`: flown by the
+  replay (`dropjax.replay.fly`, RK4 with the release dynamics; they agree to 0.1 point on
+  synthetic sondes, `tests/test_retrieve_checks.py`, but the replay takes minutes for 1,000
+  sondes). Its sigma from the drag and density parts (dT / T = -<dV / V>_t; the noise averages
+  out; a sonde's fall-mean air motion, a few cm/s, is left out).
 - `w_trend`: the height trend of the batch-mean w (m/s per km): the mean over sondes of each
   sonde's least-squares slope of w(z); its sigma from the law's covariance (the slope of its
   w error profile, common to all sondes) and the sondes' spread (SD / sqrt(N), or, with fewer
@@ -27,7 +31,7 @@ import numpy as np
 from . import uncertainty as unc
 
 __all__ = ["SURFACE_LAYER_M", "SURFACE_REACH_M", "surface_w", "fall_time_sigma_pct",
-           "sonde_slope", "batch_checks", "fall_times"]
+           "fall_time_quadrature", "sonde_slope", "batch_checks", "fall_times"]
 
 SURFACE_LAYER_M = 200.0   # the lowest layer whose mean w is compared with 0
 SURFACE_REACH_M = 50.0    # a sonde whose lowest retrieved sample is higher did not reach the sea
@@ -47,6 +51,21 @@ def surface_w(r: dict, m: str) -> tuple[float | None, float | None]:
         return None, None
     s = unc.mean_sigma(_parts(r, m), sel, r["info"]["spacing_s"], r["info"]["vz_noise_corr_s"])
     return float(np.mean(w[sel])), s["total"]
+
+
+def fall_time_quadrature(r: dict, m: str) -> float | None:
+    """100 (T_law - T_measured) / T_measured over the retrieved samples of one sonde:
+    T_law = sum_i (z_i - z_i+1) / V_i+1/2, V = w_<m> - z' the law's still-air fall speed at
+    each sample (trapezoid), T_measured = t_last - t_first. None without a fall of 100 m."""
+    z, t = r["z"], r["t"]
+    V = r[f"w_{m}"] - r["vz"]
+    ok = np.isfinite(V) & (V > 0) & np.isfinite(z)
+    if ok.sum() < 2 or np.ptp(z[ok]) < 100.0:
+        return None
+    zs, ts, vs = z[ok], t[ok], V[ok]
+    t_law = float(np.sum(-np.diff(zs) * 0.5 * (1.0 / vs[1:] + 1.0 / vs[:-1])))
+    t_meas = float(ts[-1] - ts[0])
+    return 100.0 * (t_law - t_meas) / t_meas
 
 
 def fall_time_sigma_pct(r: dict, m: str, law_cov=None) -> float:

@@ -26,7 +26,8 @@ import xarray as xr
 from . import uncertainty as unc
 from .sonde import U_METHODS, W_METHODS
 
-__all__ = ["sonde_dataset", "gridded_dataset", "L2_ATTRS", "LAYOUT_VERSION"]
+__all__ = ["sonde_dataset", "gridded_dataset", "write_sonde_file", "L2_ATTRS",
+           "LAYOUT_VERSION"]
 
 LAYOUT_VERSION = ("pydropsonde Level 2 / Level 3 names and attributes (helper.l2_variables, "
                   "tmieslinger/pydropsonde 2024); Level 3 dims (sonde_id, altitude)")
@@ -241,6 +242,8 @@ def gridded_dataset(rows: list[dict], meta: dict, dz_m: float = 10.0,
                                              dtype=object), {"long_name": "sonde type"})
     for v in ("altitude", "launch_time"):
         ds[v].encoding["_FillValue"] = None
+    for v in data:   # 1,000 sondes x 1,500 levels x 18 fields: float32 halves the file
+        ds[v].encoding["dtype"] = "float32"
     ds.attrs = {"Conventions": "CF-1.8",
                 "title": "dropjax-retrieve: all sondes on a common altitude grid",
                 "layout": LAYOUT_VERSION, "grid_dz_m": float(dz_m),
@@ -249,3 +252,19 @@ def gridded_dataset(rows: list[dict], meta: dict, dz_m: float = 10.0,
                             "max_gap_m / 2 from one",
                 **{k: (v if isinstance(v, (int, float)) else str(v)) for k, v in meta.items()}}
     return ds
+
+
+def write_sonde_file(ds: xr.Dataset, path, fmt: str = "netcdf3") -> Path:
+    """Write one sonde's file atomically (`output.write_atomic`: no `_FillValue` on float
+    coordinates, a history line). `fmt`: 'netcdf4' (HDF5) or 'netcdf3' (the classic 64-bit
+    offset format through scipy: a quarter of the time per file, which is most of the cost of
+    1,000 sondes; CF and xarray read both the same)."""
+    from ..output import atomic_write, history, write_atomic
+
+    if fmt == "netcdf4":
+        return write_atomic(ds, path)
+    enc = {k: {"_FillValue": None} for k in ds.coords if ds[k].dtype.kind == "f"}
+    ds = ds.copy(deep=False)
+    ds.attrs = {**ds.attrs, "history": ds.attrs.get("history") or history("dropjax")}
+    return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="scipy",
+                                                        format="NETCDF3_64BIT", encoding=enc))

@@ -102,9 +102,10 @@ def band_coverage(rows: list[dict], band_m: float = BAND_M) -> dict:
     return out
 
 
-def figures(rows: list[dict], table: list[dict], out_dir, law_label: str = "") -> list[str]:
+def figures(rows: list[dict], table: list[dict], out_dir, law_label: str = "",
+            max_sondes: int | None = None) -> list[str]:
     """w(z) per method with its 1-sigma band for each sonde, and the batch's mean w(z); every
-    figure names the drag law (`law_label`)."""
+    figure names the drag law (`law_label`); per-sonde figures for the first `max_sondes`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -115,7 +116,7 @@ def figures(rows: list[dict], table: list[dict], out_dir, law_label: str = "") -
     fig_dir = Path(out_dir) / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for r in rows:
+    for r in rows[:max_sondes]:
         fig, ax = plt.subplots(figsize=(4.5, 6))
         zk = r["z"] / 1000.0
         for k, m in enumerate(W_METHODS):

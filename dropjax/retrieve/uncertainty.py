@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 __all__ = ["PARTS", "CORRELATION", "residual_fraction", "estimate_noise", "mean_sigma",
            "P_SIGMA_PA", "T_SIGMA_K", "SCATTER_SD_LOG_CD"]
 
