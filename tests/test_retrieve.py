@@ -137,8 +137,9 @@ def test_app_writes_cf_files_bands_and_lists_bad_files(tmp_path):
     assert 0.4 < b["w_minus_aspen_mean_ms"]["eq19_no_accel"] < 0.8
     assert abs(b["w_minus_aspen_mean_ms"]["conventional"]) < 1e-3
     ds = xr.open_dataset(Path(rep["sondes"][0]["file"]))
-    assert ds["w_eq19"].attrs["standard_name"] == "upward_air_velocity"
-    assert ds["w_eq19"].attrs["ancillary_variables"] == "w_sigma_eq19"
+    assert ds["w"].attrs["standard_name"] == "upward_air_velocity"    # eq19
+    assert ds["w"].attrs["ancillary_variables"] == "w_sigma"
+    assert ds["w_eq19_no_accel"].attrs["ancillary_variables"] == "w_sigma_eq19_no_accel"
     assert ds["height"].attrs["units"] == "m" and ds.attrs["Conventions"] == "CF-1.8"
     assert (out / "figures" / "w_batch_mean.png").stat().st_size > 1000
 

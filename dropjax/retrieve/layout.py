@@ -24,7 +24,7 @@ import numpy as np
 import xarray as xr
 
 from . import uncertainty as unc
-from .sonde import U_METHODS, W_METHODS
+from .sonde import U_METHODS
 
 __all__ = ["sonde_dataset", "gridded_dataset", "write_sonde_file", "L2_ATTRS",
            "LAYOUT_VERSION"]
@@ -75,10 +75,9 @@ def _sigma_vars(data: dict, r: dict, m: str, name: str, what: str) -> None:
         "long_name": f"1-sigma uncertainty of {what} (root sum of squares of the parts "
                      f"{', '.join(f'{name}_sigma_' + k for k in unc.PARTS)})",
         "units": "m s-1"})
-    for k in unc.PARTS:
+    for k in unc.PARTS:   # each part's correlation: the global uncertainty_correlation_<part>
         data[f"{name}_sigma_{k}"] = (("time",), r[f"w_sigma_{k}_{m}"], {
-            "long_name": f"part of {name}_sigma: {_PART_LONG[k]}", "units": "m s-1",
-            "comment": unc.CORRELATION[k]})
+            "long_name": f"part of {name}_sigma: {_PART_LONG[k]}", "units": "m s-1"})
 
 
 def _time_units(launch: str) -> str:
@@ -104,7 +103,7 @@ def sonde_dataset(r: dict, ds_in, meta: dict) -> xr.Dataset:
     data["w_aspen_file"] = (("time",), r["w_aspen_file"], {
         "standard_name": "upward_air_velocity", "units": "m s-1",
         "long_name": "ASPEN's vertical wind as stored in the file (w_wind)"})
-    for m in W_METHODS:
+    for m in ("eq19_no_accel",):   # eq19 is `w`, conventional is `w_aspen`
         data[f"w_{m}"] = (("time",), r[f"w_{m}"], {
             "standard_name": "upward_air_velocity", "units": "m s-1", "long_name": _W_LONG[m],
             "comment": f"method: {m}", "ancillary_variables": f"w_sigma_{m}"})
@@ -158,6 +157,9 @@ def sonde_dataset(r: dict, ds_in, meta: dict) -> xr.Dataset:
                 "launch_time_utc": str(info.get("launch_time", "")),
                 "vz_sigma_ms": float(info["vz_sigma_ms"]),
                 "vz_sigma_source": info["vz_sigma_source"],
+                **{f"uncertainty_correlation_{k}": v for k, v in unc.CORRELATION.items()},
+                "methods": "w: eq19 (Li & Miller Eq. 19 under the drag law); w_aspen: "
+                           "conventional; w_eq19_no_accel: Eq. 19 without z''",
                 **{k: (v if isinstance(v, (int, float)) else str(v)) for k, v in meta.items()}}
     return ds
 
