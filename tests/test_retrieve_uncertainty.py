@@ -65,3 +65,21 @@ def test_drag_scatter_error_is_one_number_per_fall_with_the_stated_sd():
     zs = np.asarray(zs)
     assert abs(np.std(zs) - 1.0) < 0.19, np.std(zs)
     assert np.mean(corr) > 0.95        # one error for the fall: both halves share its sign
+
+
+def test_reinsch_spline_is_scipys_smoothing_spline():
+    """The banded Reinsch solve minimises the same criterion as SciPy's
+    make_smoothing_spline: the same values and derivatives on an irregular noisy record."""
+    from scipy.interpolate import make_smoothing_spline
+
+    from dropjax.retrieve.derivatives import reinsch
+    from dropjax.smoothing import lam_for_scale
+
+    rng = np.random.default_rng(0)
+    t = np.cumsum(rng.uniform(0.2, 0.3, 1500))
+    y = np.sin(t / 20.0) + rng.normal(0.0, 0.3, t.size)
+    lam = lam_for_scale(5.0, 0.25)
+    spl = make_smoothing_spline(t, y, lam=lam)
+    f, d = reinsch(t, y, lam)
+    np.testing.assert_allclose(f, spl(t), atol=1e-9)
+    np.testing.assert_allclose(d, spl.derivative()(t), atol=1e-9)
