@@ -19,15 +19,38 @@ __all__ = ["BAND_M", "bands", "band_coverage", "figures"]
 
 BAND_M = 1000.0
 
-def _sonde_band(r: dict, m: str, sel) -> tuple[float, dict] | None:
-    """One sonde's band mean of w_<m> and its sigma parts (`uncertainty.mean_sigma`)."""
+def _band_table(r: dict, m: str, band_m: float) -> dict:
+    """{band index: (mean w_<m>, sigma parts)} of one sonde, all bands at once (bincount; the
+    same as `uncertainty.mean_sigma` per band), cached in `r`."""
+    cache = r.setdefault("_bands", {})
+    if (m, band_m) in cache:
+        return cache[(m, band_m)]
     w = r[f"w_{m}"]
-    sel = sel & np.isfinite(w)
-    if not sel.any():
-        return None
     parts = {k: r[f"w_sigma_{k}_{m}"] for k in unc.PARTS}
-    return float(np.mean(w[sel])), unc.mean_sigma(parts, sel, r["info"]["spacing_s"],
-                                                  r["info"]["vz_noise_corr_s"])
+    ok = np.isfinite(w) & np.isfinite(r["z"]) & (r["z"] >= 0)
+    for v in parts.values():
+        ok &= np.isfinite(v)
+    idx = (r["z"][ok] // band_m).astype(int)
+    out = {}
+    if idx.size:
+        n = np.bincount(idx)
+        h, corr = r["info"]["spacing_s"], r["info"]["vz_noise_corr_s"]
+        n_eff = np.maximum(1.0, n * h / max(h, corr if np.isfinite(corr) else 0.0))
+        sums = {k: np.bincount(idx, (v[ok] ** 2 if k == "noise" else v[ok]))
+                for k, v in parts.items()}
+        wsum = np.bincount(idx, w[ok])
+        for b in np.flatnonzero(n):
+            sig = {k: float(np.sqrt(sums[k][b] / n[b] / n_eff[b])) if k == "noise"
+                   else float(sums[k][b] / n[b]) for k in unc.PARTS}
+            sig["total"] = float(np.sqrt(sum(v * v for v in sig.values())))
+            out[int(b)] = (float(wsum[b] / n[b]), sig)
+    cache[(m, band_m)] = out
+    return out
+
+
+def _sonde_band(r: dict, m: str, lo: float, band_m: float) -> tuple[float, dict] | None:
+    """One sonde's band mean of w_<m> over [lo, lo + band_m) and its sigma parts."""
+    return _band_table(r, m, band_m).get(int(round(lo / band_m)))
 
 
 def _batch_sigma(sig: list[dict]) -> dict:
@@ -70,8 +93,8 @@ def bands(rows: list[dict], band_m: float = BAND_M) -> list[dict]:
             d = (w - cat["w_aspen_file"][sel])[ok]
             d = d[np.isfinite(d)]
             row["w_minus_aspen_mean_ms"][m] = float(np.mean(d)) if d.size else None
-            each = [b for b in (_sonde_band(r, m, (r["z"] >= lo) & (r["z"] < hi))
-                                for r in rows) if b is not None]
+            each = [b for b in (_sonde_band(r, m, lo, band_m) for r in rows)
+                    if b is not None]
             sig = _batch_sigma([s for _, s in each])
             row["n_sondes"][m] = len(each)
             row["w_batch_mean_ms"][m] = float(np.mean([w_ for w_, _ in each]))
@@ -92,7 +115,7 @@ def band_coverage(rows: list[dict], band_m: float = BAND_M) -> dict:
         for r in rows:
             top = float(np.nanmax(r["z"]))
             for lo in np.arange(0.0, top, band_m):
-                b = _sonde_band(r, m, (r["z"] >= lo) & (r["z"] < lo + band_m))
+                b = _sonde_band(r, m, lo, band_m)
                 if b is not None and b[1]["total"]:
                     zs.append(b[0] / b[1]["total"])
         zs = np.abs(np.asarray(zs))
