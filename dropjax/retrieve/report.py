@@ -125,6 +125,13 @@ def band_coverage(rows: list[dict], band_m: float = BAND_M) -> dict:
     return out
 
 
+def _wrap(law_label: str) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.wrap(f"drag law (eq19*): {law_label}; conventional: ASPEN's "
+                                    "constant CD", 70))
+
+
 def figures(rows: list[dict], table: list[dict], out_dir, law_label: str = "",
             max_sondes: int | None = None) -> list[str]:
     """w(z) per method with its 1-sigma band for each sonde, and the batch's mean w(z); every
@@ -150,7 +157,7 @@ def figures(rows: list[dict], table: list[dict], out_dir, law_label: str = "",
         ax.set_xlabel("w (m/s)")
         ax.set_ylabel("height (km)")
         name = Path(r["info"]["source_file"]).name
-        ax.set_title(f"{name}\ndrag law: {law_label}", fontsize=7)
+        ax.set_title(name + "\n" + _wrap(law_label), fontsize=6)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
         fig.tight_layout()
@@ -165,7 +172,7 @@ def figures(rows: list[dict], table: list[dict], out_dir, law_label: str = "",
         ax.plot(mean, zc, f"C{k}o-", ms=3, label=m)
     ax.axvline(0, color="k", lw=0.6)
     ax.set_xlabel("batch mean w per 1 km band (m/s), +- its total 1-sigma")
-    ax.set_title(f"drag law: {law_label}", fontsize=7)
+    ax.set_title(_wrap(law_label), fontsize=6)
     ax.set_ylabel("height (km)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
