@@ -110,3 +110,20 @@ def test_gps_fall_source_gives_a_more_negative_w_on_real_qc_files():
                    - hyd["w_conventional"])
     assert -0.12 < d < -0.02, d
     assert gps["info"]["fall_source"] == "gps"
+
+
+def test_the_new_settings_are_checked_before_any_work(tmp_path):
+    """auto or a number >= 0; a choice among the named ones; nothing written."""
+    from dropjax.apps.retrieve import run
+    from dropjax.configs import compose
+    from dropjax.simconfig import ConfigError
+
+    for bad, msg in (("noise.vz_sigma_ms=fast", r"noise\.vz_sigma_ms = 'fast'"),
+                     ("uncertainty.scatter_sd_log_cd=-0.1",
+                      r"uncertainty\.scatter_sd_log_cd = -0\.1: must be >= 0"),
+                     ("fall_source=radar", r"fall_source = 'radar': unknown"),
+                     ("checks.fall_time=yes", r"checks\.fall_time = 'yes': unknown"),
+                     ("prefer=d", r"prefer = 'd': unknown")):
+        with pytest.raises(ConfigError, match=msg):
+            run(compose("retrieve", ["data=x", bad]), tmp_path / "out")
+    assert not (tmp_path / "out").exists()

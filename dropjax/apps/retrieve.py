@@ -68,6 +68,7 @@ def settings(cfg):
     grid = (ck.number("grid.dz_m"), ck.number("grid.max_gap_m"))
     ck.number("figures_max_sondes", allow_zero=True)
     ck.choice("output.sonde_format", ("netcdf3", "netcdf4"))
+    ck.choice("checks.fall_time", ("quadrature", "replay", "none"))
     law = None
     kind = ck.choice("drag_law.kind", ("paper", "aspen", "fitted"))
     if kind == "fitted":
@@ -90,7 +91,6 @@ def settings(cfg):
     sp = OmegaConf.to_container(cfg.sonde_params) if cfg.sonde_params is not None else None
     ck.errors += sanity.sonde_params_errors(sp)
     ck.fail_if_any()
-    ck.choice("checks.fall_time", ("quadrature", "replay", "none"))
     return st, law, sp, {"scatter": scatter, "grid": grid}
 
 
