@@ -29,6 +29,13 @@ candidates: [air_density, humidity, drag_scale, drag_vs_reynolds, drag_scale_by_
              drag_scale_by_group, vertical_air_motion,
              vertical_acceleration, pendulum, release_transient, gps_noise, sonde_drag_scatter]
 
+posterior:            # NUTS draws of the final model (numpyro: pip install 'dropjax[posterior]')
+  samples: 0          # 0: none; e.g. 600 (about a minute for 24 sondes): the report gets a
+                      # 'posterior' table (loop SE beside posterior SD) and drag_law.yaml's SEs
+                      # are widened to the posterior SDs where those are larger
+  warmup: 500
+  chains: 2
+
 criterion:
   folds: 5             # K-fold cross-validation by sonde
   z: 2.0               # significance: gain > z standard errors (over sondes)

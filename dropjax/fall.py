@@ -307,7 +307,7 @@ class DragLawFile:
                      "beta": _number(e.get("beta", 0.0), p, f"laws.{name}.beta", *BETA_RANGE)}
             if e.get("cov") is not None:
                 entry["cov"] = _covariance(e["cov"], p, f"laws.{name}.cov")
-            for k in ("n_sondes", "se_cd_scale", "se_beta"):
+            for k in ("n_sondes", "se_cd_scale", "se_beta", "se_from", "posterior", "note"):
                 if k in e:
                     entry[k] = e[k]
             laws[str(name)] = entry

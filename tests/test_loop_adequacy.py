@@ -15,6 +15,9 @@ class _Info:
     source_file: str = ""
     meta: dict = field(default_factory=dict)
 
+    def group_label(self, key):
+        return self.meta.get(key, "")
+
 
 class _Batch:
     """Sondes released at 5-9 km falling at 10 m/s, 1 Hz: time since release at a height
@@ -67,6 +70,22 @@ def test_the_scan_finds_a_drag_that_grows_along_the_fall_and_nothing_in_noise():
     # a trend with height alone (a w profile, a law in Re) is not a trend within layers
     layered = B.noise() + 0.3 * np.sin(B.z / 1500.0)
     assert not any(s["flagged"] for s in residual_scan([(B, layered, V)]))
+
+
+def test_the_scan_finds_a_difference_between_flights():
+    B = _Batch(n_s=20, seed=3)
+    for i in B.sondes:
+        i.meta = {"flight": "F1" if i.index < 10 else "F2"}
+    i_meta = {i.index: i.meta["flight"] for i in B.sondes}
+    V = np.full(B.n, 10.0)
+    quiet = {s["covariate"]: s for s in residual_scan([(B, B.noise(), V)])}
+    assert not quiet["flight (group of sondes)"]["flagged"]
+    off = B.noise() + 0.3 * np.array([i_meta[k] == "F2" for k in B.sonde])
+    scan = {s["covariate"]: s for s in residual_scan([(B, off, V)])}
+    g = scan["flight (group of sondes)"]
+    assert g["flagged"] and g["n_groups"] == 2
+    assert "differs between the 2 flights" in verdict([], [], None, list(scan.values()))[
+        "statement"]
 
 
 def test_the_verdict_says_when_it_cannot_tell_and_when_the_model_misses_something():

@@ -89,3 +89,21 @@ def test_nuts_draws_centre_on_the_fit(batch):
     b = draws["beta"]
     # the synthetic sondes fall with beta 0.25 (re_ref 1.5e5; the loop's is 2e5: same beta)
     assert abs(np.mean(b) - 0.25) < 3 * np.std(b) + 0.02
+
+
+def test_widen_law_takes_the_larger_sd_and_keeps_the_correlation():
+    from dropjax import fall
+
+    d = P.PosteriorData(names=["drag_scale.log_c"], theta_fit=np.array([0.0]), beta_fit=0.2,
+                        X=np.ones((4, 1)), cell=np.arange(4), cell_sonde=np.arange(4),
+                        sonde_types=["RD41"] * 4)
+    rng = np.random.default_rng(0)
+    draws = {"theta": rng.normal(0.0, 0.02, (4000, 1)), "beta": rng.normal(0.2, 0.01, 4000)}
+    cov = [[0.01 ** 2, 0.5 * 0.01 * 0.03], [0.5 * 0.01 * 0.03, 0.03 ** 2]]
+    law = fall.DragLawFile(laws={"RD41": {"cd_scale": 1.0, "beta": 0.2, "cov": cov}})
+    w = P.widen_law(law, d, draws).laws["RD41"]
+    c = np.asarray(w["cov"])
+    assert np.sqrt(c[0, 0]) == pytest.approx(0.02, rel=0.05)     # widened to the posterior
+    assert np.sqrt(c[1, 1]) == pytest.approx(0.03)                # the sandwich was larger
+    assert c[0, 1] / np.sqrt(c[0, 0] * c[1, 1]) == pytest.approx(0.5)
+    assert "widened" in w["se_from"]

@@ -108,7 +108,10 @@ def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
     st = LoopSettings(features=feats, effects=effs, criterion=crit,
                       base_density=str(plain.get("baseline", {}).get("density")),
                       candidates=tuple(str(x) for x in (plain.get("candidates") or ())),
-                      horizontal=bool(plain.get("horizontal")))
+                      horizontal=bool(plain.get("horizontal")),
+                      posterior_samples=whole("posterior.samples", 0),
+                      posterior_warmup=whole("posterior.warmup", 500),
+                      posterior_chains=whole("posterior.chains", 2))
     ck.errors += st.problems()
     ck.errors += _count_and_sonde_errors(plain)
     ck.fail_if_any()

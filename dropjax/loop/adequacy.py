@@ -12,7 +12,9 @@ Two checks that do not depend on which candidates exist:
   height cannot explain it): time since release, each sonde's mean fall speed, its launch
   order; slope and sonde-clustered ``z``. A drag that changes along the fall (icing, a chute
   opening further) leaves the residual at a height depending on how long ago the sonde was
-  released; sondes of another lot or a drifting calibration, on the launch order.
+  released; sondes of another lot or a drifting calibration, on the launch order; air motion
+  or a drag that differs between flights, on the flight (a one-way test of the sondes' mean
+  residual across flights, ``EffectSettings.group_by``).
 
 The ``verdict`` puts them together with the alternatives the data cannot tell apart: the
 named effects, whether the model is adequate (True / False / None when untested), and one
@@ -57,23 +59,25 @@ def _within_layer(x, key):
     return x - (np.bincount(inv, x) / np.bincount(inv))[inv]
 
 
-def _scan_arrays(parts):
+def _scan_arrays(parts, group_by: str = "flight"):
     """The pooled samples of ``parts`` (``[(S, resid, fall_speed)]``, distinct sondes): residual,
     time, layer-and-type key, sonde cluster, sonde mean fall speed and launch order."""
     types = sorted({i.type_label for S, _, _ in parts for i in S.sondes})
     infos = [(k, i) for k, (S, _, _) in enumerate(parts) for i in S.sondes]
     rank = {(k, i.index): n for n, (k, i) in enumerate(
         sorted(infos, key=lambda ki: (ki[1].meta.get("date", ""), ki[1].source_file)))}
-    cols = {c: [] for c in ("r", "t", "key", "cl", "v", "order")}
+    cols = {c: [] for c in ("r", "t", "key", "cl", "v", "order", "group")}
+    labels = sorted({i.group_label(group_by) for S, _, _ in parts for i in S.sondes})
     base = 0
     for k, (S, resid, fs) in enumerate(parts):
         r = np.asarray(resid, float)
         fs = np.asarray(fs, float)
         n_s = len(S.sondes) or 1
         typ = np.zeros(n_s, np.int64)
-        vm, order = np.full(n_s, np.nan), np.zeros(n_s)
+        vm, order, grp = np.full(n_s, np.nan), np.zeros(n_s), np.zeros(n_s, np.int64)
         for i in S.sondes:
             typ[i.index] = types.index(i.type_label)
+            grp[i.index] = labels.index(i.group_label(group_by))
             sel = S.sonde == i.index
             vm[i.index] = np.nanmean(fs[sel]) if sel.any() else np.nan
             order[i.index] = rank[(k, i.index)]
@@ -85,16 +89,42 @@ def _scan_arrays(parts):
         cols["cl"].append(base + S.sonde[ok])
         cols["v"].append(vm[S.sonde[ok]])
         cols["order"].append(order[S.sonde[ok]])
+        cols["group"].append(grp[S.sonde[ok]])
         base += n_s
     return {c: np.concatenate(v) for c, v in cols.items()}
 
 
-def residual_scan(parts) -> list:
+def _group_test(rr, cl, group) -> dict | None:
+    """One-way ANOVA of the sondes' mean within-layer residual across groups (flights): the
+    F test as a z (the normal quantile of its p-value); None with fewer than 2 groups of 2
+    or more sondes."""
+    from scipy import stats
+
+    ids, inv = np.unique(cl, return_inverse=True)
+    m = np.bincount(inv, rr) / np.bincount(inv)
+    g = np.zeros(ids.size, np.int64)
+    g[inv] = group
+    keep = np.isin(g, [k for k in np.unique(g) if np.sum(g == k) >= 2])
+    if np.unique(g[keep]).size < 2:
+        return None
+    samples = [m[keep & (g == k)] for k in np.unique(g[keep])]
+    f, p = stats.f_oneway(*samples)
+    if not np.isfinite(p):
+        return None
+    spread = float(np.std([x.mean() for x in samples], ddof=1))
+    z = float(stats.norm.isf(max(p, 1e-300)))
+    return {"covariate": "flight (group of sondes)", "slope_ms": spread, "unit":
+            "SD of the groups' mean residual", "se_ms": None, "z": z,
+            "flagged": bool(z > Z_FLAG), "n_sondes": int(keep.sum()),
+            "n_groups": len(samples), "p_value": float(p)}
+
+
+def residual_scan(parts, group_by: str = "flight") -> list:
     """Slopes of the residual (measured - model, m/s) against covariates within height layers
     and sonde types, each with its sonde-clustered ``z`` (a sonde is one cluster).
     ``parts``: ``[(samples, residual, model fall speed)]``, e.g. the fitting sondes' cross-
     validated residual and the held-out sondes' (distinct sondes: pooled)."""
-    a = _scan_arrays(parts)
+    a = _scan_arrays(parts, group_by)
     if a["r"].size < 100 or np.unique(a["cl"]).size < 4:
         return []
     covs = {"time since release (s)": (a["t"], 100.0, "per 100 s"),
@@ -116,6 +146,9 @@ def residual_scan(parts) -> list:
         out.append({"covariate": name, "slope_ms": b * unit, "unit": label,
                     "se_ms": se * unit, "z": z, "flagged": bool(abs(z) > Z_FLAG),
                     "n_sondes": int(G)})
+    grp = _group_test(rr, a["cl"], a["group"])
+    if grp is not None:
+        out.append(grp)
     return out
 
 
@@ -147,9 +180,14 @@ def verdict(final_effects, alternatives, coverage, scan) -> dict:
                     "excluded at this batch size")
     for s in flagged:
         adequate = False
-        bits.append(f"the residual at a given height still depends on {s['covariate']} "
-                    f"({s['slope_ms']:+.3f} m/s {s['unit']}, z = {s['z']:+.1f}), which no "
-                    "effect of the model explains")
+        if s["se_ms"] is None:   # the group test
+            bits.append(f"the residual at a given height differs between the "
+                        f"{s['n_groups']} flights (SD of their means {s['slope_ms']:.3f} m/s, "
+                        f"z = {s['z']:+.1f}), which no effect of the model explains")
+        else:
+            bits.append(f"the residual at a given height still depends on {s['covariate']} "
+                        f"({s['slope_ms']:+.3f} m/s {s['unit']}, z = {s['z']:+.1f}), which no "
+                        "effect of the model explains")
     return {"named": named, "model_adequate": adequate,
             "alternatives": [(a["replace"], a["by"]) for a in alternatives],
             "coverage": coverage, "residual_scan": scan, "statement": "; ".join(bits) + "."}

@@ -28,7 +28,8 @@ from .effects import EFFECTS, Model, layer_index, predict_parts
 from .effects.motion import w_prior_covariance
 from .features import FallSamples
 
-__all__ = ["PosteriorData", "compare", "posterior_data", "sample_posterior"]
+__all__ = ["PosteriorData", "compare", "posterior_data", "sample_posterior", "type_draws",
+           "widen_law"]
 
 MIN_CELL_SAMPLES = 10          # samples of a sonde in a layer for its layer mean
 MAX_EVAL = 6                   # samples of a cell at which the change of its mean fall speed
@@ -298,3 +299,50 @@ def compare(d: PosteriorData, draws: dict, law_cov, w_profile: dict | None = Non
                            "se_ratio": se / sd if se is not None and sd > 0 else None})
     return {"parameters": rows, "w": w_rows, "diagnostics": draws["diagnostics"],
             "held": d.held, "n_cells": int(d.n_cell.size), "n_sondes": int(d.sonde_ids.size)}
+
+
+def type_draws(d: PosteriorData, draws: dict) -> dict:
+    """``{sonde type: (cd_scale draws, beta draws)}``: the law of each type's average sonde
+    (its ``drag_scale_by_group`` offsets weighted as its sondes are)."""
+    theta = draws.get("theta")
+    beta = draws.get("beta")
+    out = {}
+    for t, a in _type_rows(d).items():
+        n = len(next(iter(v for v in draws.values() if isinstance(v, np.ndarray))))
+        cd = np.exp(-theta @ a) if a.size else np.ones(n)
+        out[t] = (cd, beta if beta is not None else np.zeros(n))
+    return out
+
+
+def widen_law(law, d: PosteriorData, draws: dict):
+    """``law`` (a ``fall.DragLawFile``) with each type's (cd_scale, beta) covariance widened
+    to the posterior SDs where those are larger: C -> D C D, D = diag(max(1, SD_post / SE))
+    (the correlation is the sandwich's; a parameter the sandwich has as 0 takes the
+    posterior's variance). The entry says so (``se_from``)."""
+    import dataclasses
+
+    laws = {}
+    per_type = type_draws(d, draws)
+    for t, e in law.laws.items():
+        e = dict(e)
+        if t in per_type:
+            cd, b = per_type[t]
+            post = np.array([np.std(cd, ddof=1), np.std(b, ddof=1) if d.beta_fit is not None
+                             else 0.0])
+            cov = np.asarray(e.get("cov") or np.zeros((2, 2)), float).reshape(2, 2)
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            f = np.where(se > 0, np.maximum(1.0, post / np.where(se > 0, se, 1.0)), 1.0)
+            cov = cov * np.outer(f, f)
+            for i in range(2):
+                if se[i] == 0 and post[i] > 0:
+                    cov[i, i] = post[i] ** 2
+            e.update(cov=cov.tolist(), se_cd_scale=float(np.sqrt(cov[0, 0])),
+                     se_beta=float(np.sqrt(cov[1, 1])),
+                     se_from=("the loop's sonde-clustered sandwich, widened to the NUTS "
+                              "posterior SD where that is larger (factors "
+                              f"{f[0]:.2f}, {f[1]:.2f})"),
+                     posterior={"cd_scale_mean": float(np.mean(cd)),
+                                "cd_scale_sd": float(post[0]),
+                                "beta_mean": float(np.mean(b)), "beta_sd": float(post[1])})
+        laws[t] = e
+    return dataclasses.replace(law, laws=laws)

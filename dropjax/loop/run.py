@@ -156,9 +156,38 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
                           t_total=time.perf_counter() - t0)
     law = loop_drag_law(model, S, core, source=f"dropjax-loop on {data!r} (effects: "
                         f"{', '.join(model.effects) or 'none'})")
+    if settings.posterior_samples > 0:
+        law, report["posterior"] = _sampled(model, S, law, core, settings, log)
     report["drag_law"] = law.as_dict()
     return LoopResult(report=report, model=model, baseline=baseline, fit_samples=S,
                       holdout_samples=H, resid_before_fit=resid["before_fit"],
                       resid_after_fit=resid["after_fit"], resid_before_eval=resid["before_eval"],
                       resid_after_eval=resid["after_eval"], eval_samples=eval_S, spectra=spectra,
                       drag_law=law)
+
+
+def _sampled(model, S, law, core, settings, log):
+    """NUTS draws of the final model (``posterior.sample_posterior``): the comparison table of
+    the report and the drag law with its SEs widened to the posterior SDs where larger."""
+    from . import posterior
+    from .fit import shared_covariance
+
+    t0 = time.perf_counter()
+    d = posterior.posterior_data(model, S)
+    log(f"posterior: NUTS, {settings.posterior_chains} chain(s) x "
+        f"({settings.posterior_warmup} warm-up + {settings.posterior_samples}) draws ...")
+    draws = posterior.sample_posterior(d, num_warmup=settings.posterior_warmup,
+                                       num_samples=settings.posterior_samples,
+                                       num_chains=settings.posterior_chains)
+    q_sd = (float(np.std(np.log(model.q[np.unique(S.sonde)]))) if model.q is not None
+            else None)
+    table = posterior.compare(d, draws, shared_covariance(model, S, S.meas - predict_shared_only(
+        model, S)), core.get("w_profile"), q_sd)
+    law = posterior.widen_law(law, d, draws)
+    table["seconds"] = time.perf_counter() - t0
+    dg = table["diagnostics"]
+    log(f"posterior: max R-hat {dg['max_r_hat']:.3f}, min ESS {dg['min_ess']:.0f}, "
+        f"{dg['divergences']} divergences; " + "; ".join(
+            f"{r['quantity']}: loop SE / posterior SD {r['se_ratio']:.2f}"
+            for r in table["parameters"] if r["se_ratio"] is not None))
+    return law, table

@@ -495,7 +495,9 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
         log(f"predictive check ({', '.join(pc['intervals_used'])} intervals, 1 km band means "
             f"of {pc['n_band_means']} held-out sonde-bands): {pc['share_inside_68']:.0%} "
             f"inside 68 %, {pc['share_inside_95']:.0%} inside 95 %")
-    scan_parts = [(S, S.meas - cur_cv.pred, predict(current, S))]
+    # the covariates from the shared law only: a fitting sonde's own q_s is not in its
+    # cross-validated residual, and must not be in its mean fall speed either
+    scan_parts = [(S, S.meas - cur_cv.pred, predict_shared_only(current, S))]
     if H is not None and H.n:
         shared_h = predict_shared_only(current, H)
         scan_parts.append((H, H.meas - shared_h, shared_h))
@@ -503,7 +505,7 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
     coverage = ({**hold, "share_inside_68": hold["share_inside_68"],
                  "share_inside_95": hold["share_inside_95"]} if "z_68" in hold else None)
     core["verdict"] = verdict(current.effects, core["alternatives"], coverage,
-                              residual_scan(scan_parts))
+                              residual_scan(scan_parts, current.settings.group_by))
     log(f"verdict: {core['verdict']['statement']}")
     core["loop_seconds"] = time.perf_counter() - t0
     return core, current, baseline, cur_cv

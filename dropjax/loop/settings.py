@@ -43,6 +43,11 @@ class LoopSettings:
     base_density: str = "dry"
     candidates: tuple = EFFECT_NAMES
     horizontal: bool = True
+    # NUTS draws of the final model (dropjax.loop.posterior; 0: none, numpyro needed else):
+    # the drag law's SEs are widened to the posterior SDs where those are larger
+    posterior_samples: int = 0
+    posterior_warmup: int = 500
+    posterior_chains: int = 2
 
     def problems(self) -> list[str]:
         """Every bad setting, named with its value (empty when all are good)."""
@@ -56,6 +61,17 @@ class LoopSettings:
         if not 0 < self.effects.layer_m <= 500:
             errs.append(f"effects.layer_m = {self.effects.layer_m}: must be in (0, 500] m "
                         "(the w_profile grid is at most 500 m)")
+        if self.posterior_samples < 0 or self.posterior_warmup < 1 or self.posterior_chains < 1:
+            errs.append(f"posterior: samples = {self.posterior_samples}, warmup = "
+                        f"{self.posterior_warmup}, chains = {self.posterior_chains}: samples "
+                        ">= 0 (0: no sampling), warmup and chains >= 1")
+        elif self.posterior_samples > 0:
+            import importlib.util
+
+            if importlib.util.find_spec("numpyro") is None:
+                errs.append(f"posterior.samples = {self.posterior_samples}: sampling the final "
+                            "model needs numpyro (pip install 'dropjax[posterior]'); "
+                            "posterior.samples=0 skips it")
         e = self.effects
         for key, v, lo_, hi_ in (("effects.w_prior.sd_ms", e.w_prior_sd_ms, 1e-3, 5.0),
                                  ("effects.w_prior.surface_m", e.w_prior_surface_m, 1.0, 2e4),
