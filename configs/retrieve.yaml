@@ -35,6 +35,8 @@ samples:
   min_fall_speed: 2.0  # m/s
   min_samples: 50
   humidity: dry        # density of the drag law: dry (ASPEN's p / (287.0 T)) | moist
+  spike_sigma: 6.0     # z' samples more than this many noise sigmas (and spike_floor_ms) off
+  spike_floor_ms: 0.5  # the spline are GPS spikes, left out (0: keep every sample)
 
 figures: true
 figures_max_sondes: 10  # per-sonde figures for the first this many sondes (the batch figure always)

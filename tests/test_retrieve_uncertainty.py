@@ -83,3 +83,26 @@ def test_reinsch_spline_is_scipys_smoothing_spline():
     f, d = reinsch(t, y, lam)
     np.testing.assert_allclose(f, spl(t), atol=1e-9)
     np.testing.assert_allclose(d, spl.derivative()(t), atol=1e-9)
+
+
+def test_gps_spikes_are_removed_and_the_rest_keeps_its_coverage():
+    """10 isolated spikes of +-6 m/s on a record with 0.3 m/s white noise: exactly those 10
+    leave (the 6-sigma rule has a Gaussian false rate of 2e-9; a spike keeps ~3/4 of itself in
+    the residual, 4.3 m/s against a threshold of 1.8), and the per-sample coverage of the rest
+    stays nominal within 3 points."""
+    dss, truths = synthetic_batch(6, LAW, None, seed=5, z0_range=(3000.0, 4000.0),
+                                  scatter_sd_log_cd=0.0, vz_noise_ms=0.3, p_sigma_pa=0.0,
+                                  t_sigma_k=0.0)
+    rng = np.random.default_rng(9)
+    st = RetrieveSettings(p_sigma_pa=0.0, t_sigma_k=0.0)
+    rows = []
+    for ds in dss:
+        vz = ds["vz"].values.copy()
+        k = 100 + 40 * np.arange(10) + rng.integers(0, 20, 10)    # isolated, as GPS spikes
+        vz[k] += rng.choice([-6.0, 6.0], 10)
+        ds["vz"] = (("time",), vz, dict(ds["vz"].attrs))
+        r = retrieve_sonde(ds, LAW, None, st, scatter_sd_log_cd=0.0)
+        assert r["info"]["n_spikes_removed"] == 10
+        rows.append(r)
+    c = coverage(rows, truths, methods=("eq19",))["eq19"]
+    assert abs(c["sample_inside_68"] - 0.683) < 0.03, c

@@ -63,7 +63,9 @@ def settings(cfg):
                           vz_sigma_ms=_auto_or_number(ck, "noise.vz_sigma_ms"),
                           fall_source=source, humidity=hum,
                           p_sigma_pa=ck.number("uncertainty.p_sigma_pa", allow_zero=True),
-                          t_sigma_k=ck.number("uncertainty.t_sigma_k", allow_zero=True))
+                          t_sigma_k=ck.number("uncertainty.t_sigma_k", allow_zero=True),
+                          spike_sigma=ck.number("samples.spike_sigma", allow_zero=True),
+                          spike_floor_ms=ck.number("samples.spike_floor_ms", allow_zero=True))
     scatter = _auto_or_number(ck, "uncertainty.scatter_sd_log_cd")
     grid = (ck.number("grid.dz_m"), ck.number("grid.max_gap_m"))
     ck.number("figures_max_sondes", allow_zero=True)

@@ -75,6 +75,8 @@ class RetrieveSettings:
     fall_source: str = "hydrostatic"  # z' from: hydrostatic | gps | file (FALL_SOURCES)
     p_sigma_pa: float = unc.P_SIGMA_PA  # the sensor's pressure bias (1 sigma)
     t_sigma_k: float = unc.T_SIGMA_K    # the sensor's temperature bias (1 sigma)
+    spike_sigma: float = 6.0     # z' samples this many noise sigmas off its spline are spikes
+    spike_floor_ms: float = 0.5  # ... and at least this far (m/s); spike_sigma = 0: keep all
     humidity: str = "dry"        # density of the drag law: dry (ASPEN's) or moist
     r_dry: float = R_DRY_ASPEN_QC
     g: float = G
@@ -186,6 +188,19 @@ def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
         noise_source = "estimated from this file's vz residual about its spline"
     else:
         sig_vz, corr_s, noise_source = float(st.vz_sigma_ms), float("nan"), "setting"
+    n_spikes = 0
+    if st.spike_sigma > 0 and np.isfinite(sig_vz):
+        # GPS velocity spikes (raw D files): far outside the noise the record itself shows;
+        # left out, and the spline (z'') fitted again without them
+        spike = ok & (np.abs(vz - vz_smooth) > max(st.spike_sigma * sig_vz,
+                                                   st.spike_floor_ms))
+        n_spikes = int(spike.sum())
+        if n_spikes:
+            vz = np.where(spike, np.nan, vz)
+            vz_smooth, az_all = smooth_and_derivative(t, vz, st.period_s, st.max_gap_s)
+            ok &= ~spike
+            if st.vz_sigma_ms is None:   # the spikes had pulled the spline off their neighbours
+                sig_vz, corr_s = unc.estimate_noise(t, vz - vz_smooth, st.period_s, use=ok)
     i = np.flatnonzero(ok)
     t, z, p, T, vz, rh, az = t[i], z[i], p[i], T[i], vz[i], rh[i], az_all[i]
     spacing = float(np.median(np.diff(t))) if t.size > 1 else 0.5
@@ -232,6 +247,7 @@ def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
             "horizontal_methods": methods_u, "drag_law": law.as_dict(),
             "fall_source": st.fall_source, "vz_sigma_ms": sig_vz,
             "vz_sigma_source": noise_source, "vz_noise_corr_s": corr_s,
+            "n_spikes_removed": n_spikes,
             "spacing_s": spacing, "sigma_az_ms2": sig_az,
             "scatter_sd_log_cd": float(scatter_sd_log_cd),
             "density_sigma": {"p_pa": st.p_sigma_pa, "t_k": st.t_sigma_k}}
