@@ -108,7 +108,7 @@ def _group_test(rr, cl, group) -> dict | None:
     if np.unique(g[keep]).size < 2:
         return None
     samples = [m[keep & (g == k)] for k in np.unique(g[keep])]
-    f, p = stats.f_oneway(*samples)
+    _, p = stats.f_oneway(*samples)
     if not np.isfinite(p):
         return None
     spread = float(np.std([x.mean() for x in samples], ddof=1))

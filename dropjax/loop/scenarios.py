@@ -127,7 +127,9 @@ def write_scenario(name: str, root, seed: int = 1) -> tuple[Path, Path]:
 def recovered(name: str, result) -> dict:
     """What the loop recovered of scenario ``name``'s hidden parameters (``result``: a
     ``run.LoopResult``), against the truth: the w profile's largest error over the layers
-    that three or more fitting sondes cross, the per-sonde scatter's SD, the drag laws."""
+    that three or more fitting sondes cross (against the true w averaged over each layer's
+    samples, what the layer's estimate is a mean of), the per-sonde scatter's SD, the drag
+    laws."""
     sc = SCENARIOS.get(name) or BLIND[name]
     out = {}
     fm = result.report["final_model"]["effects"]
@@ -135,7 +137,13 @@ def recovered(name: str, result) -> dict:
         wp = result.report["w_profile"]
         z, w, n = (np.asarray(wp[k], float) for k in ("z_m", "w_ms", "n_sondes"))
         ok = n >= 3
-        err = np.abs(w - true_w(z, "vertical_air_motion"))
+        # the truth a layer's estimate is a mean of: true w over the layer's samples (a
+        # layer the sondes only partly cross, the top one, is not its centre's value)
+        S = result.fit_samples
+        half = 0.5 * float(wp["layer_m"])
+        truth = np.array([np.mean(true_w(S.z[(S.z >= zc - half) & (S.z < zc + half)],
+                                         "vertical_air_motion")) for zc in z])
+        err = np.abs(w - truth)
         out["w_max_abs_err_ms"] = float(np.max(err[ok]))
         out["w_max_abs_err_all_sondes_ms"] = float(np.max(err[n == n.max()]))
         # against the stated uncertainty (drag law's part included): the share of layers whose
