@@ -117,6 +117,13 @@ def retrieve_all(traj, phys: dict, horizontal_derivatives: str = "true", filter_
     return out
 
 
+def sonde_velocities(traj) -> dict:
+    """What `profiles_on_bins(r, bins, "vx")` reads of `retrieve_all`'s result (`z`, `valid`,
+    `vx`), without the retrievals: the model comparison needs only the sondes' own motion."""
+    s = sample(traj, "true")
+    return {"z": _np(s.z), "valid": np.asarray(s.valid), "vx": _np(s.vx)}
+
+
 def evaluate(r: dict, truth: dict, bins: comp.Bins, horizontal: str = "find1",
              horizontal_derivatives: str = "true") -> tuple[dict, dict]:
     """Composite the retrievals `r` (from `retrieve_all`) and score them against `truth`

@@ -324,7 +324,7 @@ def _experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
         other = "point" if sim.model.name == "alternative" else "alternative"
         sim2 = dataclasses.replace(sim, model=get_model(other))
         traj2 = _integrate(sim2, timing, tag="_other_model")
-        r2 = pipeline.retrieve_all(traj2, _phys(sim2, traj2), hder)
+        r2 = pipeline.sonde_velocities(traj2)   # x' only: no retrieval is compared
         d = u_on_bins - pipeline.profiles_on_bins(r2, bins, "vx")
         per_drop = np.nanmax(np.abs(d), axis=1)
         out["max_model_difference_ms"] = float(np.nanmax(per_drop))

@@ -95,6 +95,10 @@ def report(result: dict, batch, meta: dict, rejected: list, timing: dict,
     return out
 
 
+#: At most this many per-sonde panels in `figures/vz_profiles.png`.
+MAX_PANELS = 24
+
+
 def figures(result: dict, out_dir, title: str, baseline: dict | None = None) -> list[str]:
     """vz(z) measured vs simulated per sonde (one panel each), and the batch's residual by
     height (with the baseline law's, when given). Returns the paths written."""
@@ -109,6 +113,12 @@ def figures(result: dict, out_dir, title: str, baseline: dict | None = None) -> 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     series, sondes = result["series"], result["sondes"]
+    n_all = len(series)
+    # a panel per sonde up to MAX_PANELS; a campaign shows that many, evenly spaced through the
+    # batch (1,000 panels took minutes to lay out and drew a 500-inch figure no one can read)
+    shown = (np.arange(n_all) if n_all <= MAX_PANELS else
+             np.unique(np.linspace(0, n_all - 1, MAX_PANELS).round().astype(int)))
+    series, sondes = [series[i] for i in shown], [sondes[i] for i in shown]
     n = len(series)
     ncol = min(6, n)
     nrow = int(np.ceil(n / ncol))
@@ -127,7 +137,9 @@ def figures(result: dict, out_dir, title: str, baseline: dict | None = None) -> 
         ax.set_ylabel("height (km)", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("fall speed (m/s)", fontsize=8)
-    fig.suptitle(f"measured vs simulated fall speed: {title}", fontsize=9)
+    fig.suptitle(f"measured vs simulated fall speed: {title}" + (
+        f" ({n} of {n_all} sondes, evenly spaced through the batch)" if n < n_all else ""),
+        fontsize=9)
     fig.tight_layout()
     p = out_dir / "vz_profiles.png"
     paths.append(save_figure(fig, p))
