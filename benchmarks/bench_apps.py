@@ -142,6 +142,29 @@ def baseline_tree(ref: str, where: Path) -> Path | None:
     return tree
 
 
+TARGETS = {"simulate_small_warm_s": 5, "pipeline_paper_warm_s": 5,
+           "calibrate_drag_law_24_warm_s": 15, "loop_100_s": 60, "loop_1000_s": 600,
+           "replay_1000_s": 60, "retrieve_1000_s": 60}
+
+
+def table(res: dict) -> str:
+    """The Markdown table of a result file: every key's best run, its load, the baseline."""
+    rows = ["| run | now (s) | peak (MB) | load (1 min, before) | before this work (s) | "
+            "speed-up | target (s, quiet) |", "|---|---|---|---|---|---|---|"]
+    for key, rs in res["runs"].items():
+        ok = [r for r in rs if r["exit"] == 0]
+        if not ok:
+            continue
+        r = min(ok, key=lambda r: r["wall_s"])
+        b = r.get("baseline") or {}
+        base = (f"{b['wall_s']:.1f}" if b.get("exit") == 0 else
+                f"> {b['wall_s']:.0f} (stopped)" if b else "")
+        sp = f"{b['wall_s'] / r['wall_s']:.1f}x" if b.get("exit") == 0 else ""
+        rows.append(f"| `{key}` | {r['wall_s']:.1f} | {r['peak_mb']:.0f} | "
+                    f"{r['load_before'][0]:.1f} | {base} | {sp} | {TARGETS.get(key, '')} |")
+    return "\n".join(rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=HERE / "results" / "apps.json")
@@ -155,7 +178,14 @@ def main(argv=None) -> int:
     ap.add_argument("--data-dir", type=Path, default=None,
                     help="where the synthetic sondes are written (default: a temporary folder)")
     ap.add_argument("--timeout", type=float, default=1800)
+    ap.add_argument("--table", action="store_true",
+                    help="print the Markdown table of --json and exit")
+    ap.add_argument("--update", action="store_true",
+                    help="keep the other keys of an existing --json; replace those run now")
     a = ap.parse_args(argv)
+    if a.table:
+        print(table(json.loads(a.json.read_text())))
+        return 0
     sizes = a.sizes or ([24] if a.quick else [24, 100] if a.skip_1000 else [24, 100, 1000])
     cases = a.only or ["simulate", "pipeline", "calibrate", "loop", "replay", "retrieve"]
     if a.quick:
@@ -176,7 +206,13 @@ def main(argv=None) -> int:
     res = {"machine": machine(), "load_start": [round(x, 2) for x in os.getloadavg()],
            "quick": a.quick, "baseline_ref": a.baseline if tree else None,
            "compile_cache": "fresh folder per benchmark run", "runs": {}}
+    if a.update and a.json.exists():
+        old = json.loads(a.json.read_text())
+        res["runs"] = old.get("runs", {})
+        res["earlier"] = {k: old.get(k) for k in ("machine", "load_start", "load_end",
+                                                  "baseline_ref")}
     runs = res["runs"]
+    fresh: set = set()
 
     def one(key, app, args, baseline=False, tag=None):
         print(f"{key} ...", flush=True)
@@ -184,6 +220,9 @@ def main(argv=None) -> int:
         while (tmp / f"{key}_{k}").exists():
             k += 1
         r = run_cmd(app, args, tmp / f"{key}_{k}", env, a.timeout)
+        if key not in fresh:   # an --update replaces the key's earlier runs
+            runs.pop(key, None)
+            fresh.add(key)
         if tree is not None and baseline:
             b = run_cmd(app, args, tmp / f"{key}_{k}_baseline", dict(env, DROPJAX_COMPILE_CACHE_DIR="off"),
                         a.timeout, tree)
