@@ -20,6 +20,7 @@ import numpy as np
 
 from ... import fall
 from .base import Effect
+from .fallspeed import predict_parts, sonde_factor
 
 __all__ = ["DragScale", "DragScaleByGroup", "DragScaleByType", "DragVsReynolds", "SondeDragScatter",
            "VerticalAcceleration", "group_index", "halves", "n_sonde_slots", "split_half_variance",
@@ -331,8 +332,6 @@ class SondeDragScatter(Effect):
         return q
 
     def variance_test(self, model, S) -> dict:
-        from .model import predict_parts, sonde_factor
-
         V, add, local = predict_parts(model, S)
         fac = sonde_factor(model, S)
         Vf = V if fac is None else fac * V
