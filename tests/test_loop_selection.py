@@ -32,7 +32,8 @@ def scenario_runs(tmp_path_factory):
     return get
 
 
-@pytest.mark.parametrize("name", list(SCENARIOS))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n.endswith("_24")
+                                  else n for n in SCENARIOS])   # 24-sonde batches: slow
 def test_scenario_effects_are_named(scenario_runs, name):
     sc = SCENARIOS[name]
     res = scenario_runs(name)

@@ -77,6 +77,14 @@ SCENARIOS: dict[str, Scenario] = {
          ("drag_vs_reynolds", REYNOLDS, {**MINI, "w_layers": {}}, 6, 3)),
         ("drag_vs_reynolds", "vertical_air_motion"), (), {"beta": 0.3},
         allowed=("drag_scale_by_type",)),
+    # the same with as many fitting sondes as the real HALO 2024 batch (24): how the w
+    # profile's error in the thinly crossed top layers shrinks with sondes per layer
+    "reynolds_plus_w_24": Scenario(
+        "as above, 12 + 12 fitting sondes (the real batch's 24)",
+        (("drag_vs_reynolds", REYNOLDS, {**RD41, "w_layers": {}}, 12, 3),
+         ("drag_vs_reynolds", REYNOLDS, {**MINI, "w_layers": {}}, 12, 3)),
+        ("drag_vs_reynolds", "vertical_air_motion"), (), {"beta": 0.3},
+        allowed=("drag_scale_by_type",)),
     "heavier_plus_w": Scenario(
         "every sonde 12 % heavier than its file says and w layers (0.5 m/s, 4 km)",
         (("control", None, {**_heavier(RD41, 1.12), "w_layers": {}}, 8, 4),),
