@@ -107,3 +107,15 @@ def test_widen_law_takes_the_larger_sd_and_keeps_the_correlation():
     assert np.sqrt(c[1, 1]) == pytest.approx(0.03)                # the sandwich was larger
     assert c[0, 1] / np.sqrt(c[0, 0] * c[1, 1]) == pytest.approx(0.5)
     assert "widened" in w["se_from"]
+
+
+def test_posterior_settings_are_checked_before_any_work():
+    import importlib.util
+
+    from dropjax.loop import LoopSettings
+
+    assert any("samples >= 0" in e for e in LoopSettings(posterior_samples=-1).problems())
+    errs = LoopSettings(posterior_samples=10).problems()
+    has = importlib.util.find_spec("numpyro") is not None
+    assert any("needs numpyro" in e for e in errs) == (not has)
+    assert LoopSettings().problems() == []          # off by default: no numpyro needed
