@@ -123,7 +123,11 @@ def build_batch(datasets, *, model: str = "point", settings: FallSettings = Fall
             inertia=arr(C.inertia(inertia_case, f.mass)), half_length=arr(C.HALF_LENGTH),
             aero=table, drag=None))
     wind = stack(winds)
-    w_start = np.asarray([float(w(0.0, jnp.asarray(f.z_start))[2]) for w, f in zip(winds, falls)])
+    # every sonde's w at its start in one batched evaluation (vmap, not jit: the same operations
+    # one by one as per sonde, so the same numbers; a Python loop of 1,000 small dispatches was
+    # seconds at campaign scale)
+    z_start = jnp.asarray([f.z_start for f in falls], dtype=wind.z0.dtype)
+    w_start = np.asarray(jax.vmap(lambda w, z: w(0.0, z)[2])(wind, z_start), float)
     release = integrate.Release(
         z=arr([f.z_start for f in falls]),
         vz_offset=arr([f.vz_start for f in falls] - w_start),
