@@ -26,9 +26,16 @@ from ..sounding import profile_wind
 __all__ = ["ReplayBatch", "build_batch", "fly", "stack", "laws_for"]
 
 
+def _stack_leaf(*xs):
+    if all(isinstance(x, jax.Array) and not x.weak_type for x in xs):
+        # one host copy and one transfer, not a device op per sonde: the same values and dtype
+        return jnp.asarray(np.stack([np.asarray(x) for x in xs]), dtype=xs[0].dtype)
+    return jnp.stack([jnp.asarray(x) for x in xs])
+
+
 def stack(trees):
     """Stack a list of identically shaped pytrees along a new leading axis."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+    return jax.tree_util.tree_map(_stack_leaf, *trees)
 
 
 @dataclasses.dataclass
