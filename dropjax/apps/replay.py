@@ -186,6 +186,7 @@ def _run(cfg, out_dir: Path, st: dict, stages) -> dict:
         t2 = time.perf_counter()
         traj = jax.block_until_ready(run_fly())
     timing["replay_s"] = round(time.perf_counter() - t2, 3)
+    timing["compile_s"] = round(t_compile, 3)
     timing["compile_and_replay_s"] = round(time.perf_counter() - t1, 3)
     with stages("compare"):
         result = compare(batch, traj)

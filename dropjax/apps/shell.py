@@ -92,9 +92,9 @@ def use_compile_cache() -> str | None:
                 f"{COMPILE_CACHE_ENV}=<folder>, or {COMPILE_CACHE_ENV}=off")
     settings = {"jax_compilation_cache_dir": str(path),  # JAX's own variables, where set, win
                 "jax_persistent_cache_min_compile_time_secs": float(os.environ.get(
-                    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", 0.0)),
+                    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")),
                 "jax_persistent_cache_min_entry_size_bytes": int(os.environ.get(
-                    "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", -1))}
+                    "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1"))}
     if "jax" in sys.modules:  # already imported (a test, a notebook): its config is read
         import jax
 
