@@ -10,7 +10,8 @@ Two checks that do not depend on which candidates exist:
 * **residual scan**: the cross-validated residual of the final model against what a missing
   effect would leave it depending on, within height layers (so that a w profile or a law in
   height cannot explain it): time since release, each sonde's mean fall speed, its launch
-  order; slope and sonde-clustered ``z``. A drag that changes along the fall (icing, a chute
+  order; slope and sonde-clustered ``z`` (read as Student's t with sondes - 1 df), flagged
+  at a family-wise 1 % (Bonferroni over the tests). A drag that changes along the fall (icing, a chute
   opening further) leaves the residual at a height depending on how long ago the sonde was
   released; sondes of another lot or a drifting calibration, on the launch order; air motion
   or a drag that differs between flights, on the flight (a one-way test of the sondes' mean
@@ -23,10 +24,12 @@ plain sentence.
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
 __all__ = ["coverage_test", "residual_scan", "verdict"]
 
-Z_FLAG = 3.0            # a residual trend this many clustered SEs from 0 is reported
+FAMILY_P = 0.01         # the scan's family-wise false-alarm rate (Bonferroni over its tests;
+                        # a trend's clustered z is read as Student's t with sondes - 1 df)
 Z_COVERAGE = 2.0        # coverage this many SEs below nominal: the model under-covers
 T_MIN_S = 60.0          # the scan leaves out the first minute (release transient)
 SCAN_LAYER_M = 250.0    # the height layers within which the scan compares sondes
@@ -98,8 +101,6 @@ def _group_test(rr, cl, group) -> dict | None:
     """One-way ANOVA of the sondes' mean within-layer residual across groups (flights): the
     F test as a z (the normal quantile of its p-value); None with fewer than 2 groups of 2
     or more sondes."""
-    from scipy import stats
-
     ids, inv = np.unique(cl, return_inverse=True)
     m = np.bincount(inv, rr) / np.bincount(inv)
     g = np.zeros(ids.size, np.int64)
@@ -115,8 +116,8 @@ def _group_test(rr, cl, group) -> dict | None:
     z = float(stats.norm.isf(max(p, 1e-300)))
     return {"covariate": "flight (group of sondes)", "slope_ms": spread, "unit":
             "SD of the groups' mean residual", "se_ms": None, "z": z,
-            "flagged": bool(z > Z_FLAG), "n_sondes": int(keep.sum()),
-            "n_groups": len(samples), "p_value": float(p)}
+            "p_value": float(p), "n_sondes": int(keep.sum()),
+            "n_groups": len(samples)}
 
 
 def residual_scan(parts, group_by: str = "flight") -> list:
@@ -144,16 +145,23 @@ def residual_scan(parts, group_by: str = "flight") -> list:
         se = float(np.sqrt(G / (G - 1) * np.sum(g * g)) / sxx)
         z = b / se if se > 0 else 0.0
         out.append({"covariate": name, "slope_ms": b * unit, "unit": label,
-                    "se_ms": se * unit, "z": z, "flagged": bool(abs(z) > Z_FLAG),
-                    "n_sondes": int(G)})
+                    "se_ms": se * unit, "z": z,
+                    "p_value": float(2.0 * stats.t.sf(abs(z), G - 1)), "n_sondes": int(G)})
     grp = _group_test(rr, a["cl"], a["group"])
     if grp is not None:
         out.append(grp)
+    for s in out:   # Bonferroni over the tests made
+        s["flagged"] = bool(s["p_value"] < FAMILY_P / len(out))
     return out
 
 
-def verdict(final_effects, alternatives, coverage, scan) -> dict:
-    """The loop's statement about its own answer (see the module docstring)."""
+#: drag effects whose scale trades off against the w layers' column (docs/loop.md 7.5c)
+SCALE_EFFECTS = ("drag_scale", "drag_vs_reynolds", "drag_scale_by_type", "drag_scale_by_group")
+
+
+def verdict(final_effects, alternatives, coverage, scan, sampled: bool = False) -> dict:
+    """The loop's statement about its own answer (see the module docstring). ``sampled``:
+    whether the final model's posterior is sampled (``posterior.samples``)."""
     named = list(final_effects)
     flagged = [s for s in scan if s["flagged"]]
     bits = [("named: " + ", ".join(named)) if named else "nothing beyond the file's model"]
@@ -174,8 +182,9 @@ def verdict(final_effects, alternatives, coverage, scan) -> dict:
         bits.append("no held-out test of the stated intervals (fewer than 3 held-out sondes)")
     if scan and not flagged:
         top = max(scan, key=lambda s: abs(s["z"]))
-        bits.append(f"no residual trend within height layers beyond {Z_FLAG:g} SEs (largest: "
-                    f"{top['covariate']}, z = {top['z']:+.1f}, {top['n_sondes']} sondes); a "
+        bits.append(f"no residual trend within height layers at a family-wise "
+                    f"{FAMILY_P:.0%} (largest: {top['covariate']}, z = {top['z']:+.1f}, "
+                    f"{top['n_sondes']} sondes); a "
                     "mechanism outside the candidates that mimics the named ones is not "
                     "excluded at this batch size")
     for s in flagged:
@@ -188,6 +197,11 @@ def verdict(final_effects, alternatives, coverage, scan) -> dict:
             bits.append(f"the residual at a given height still depends on {s['covariate']} "
                         f"({s['slope_ms']:+.3f} m/s {s['unit']}, z = {s['z']:+.1f}), which no "
                         "effect of the model explains")
+    if "vertical_air_motion" in named and set(named) & set(SCALE_EFFECTS) and not sampled:
+        bits.append("the drag law's SEs and the w profile's leave out the w prior's shrinkage, "
+                    "which a drag scale beside w layers takes up (3x too small in the sampling "
+                    "check of docs/loop.md 7.5c): posterior.samples=600 gives SEs that "
+                    "include it")
     return {"named": named, "model_adequate": adequate,
             "alternatives": [(a["replace"], a["by"]) for a in alternatives],
             "coverage": coverage, "residual_scan": scan, "statement": "; ".join(bits) + "."}

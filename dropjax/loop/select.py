@@ -502,10 +502,10 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
         shared_h = predict_shared_only(current, H)
         scan_parts.append((H, H.meas - shared_h, shared_h))
     hold = core["predictive_check"].get("heldout") or {}
-    coverage = ({**hold, "share_inside_68": hold["share_inside_68"],
-                 "share_inside_95": hold["share_inside_95"]} if "z_68" in hold else None)
+    coverage = hold if "z_68" in hold else None
     core["verdict"] = verdict(current.effects, core["alternatives"], coverage,
-                              residual_scan(scan_parts, current.settings.group_by))
+                              residual_scan(scan_parts, current.settings.group_by),
+                              sampled=settings.posterior_samples > 0)
     log(f"verdict: {core['verdict']['statement']}")
     core["loop_seconds"] = time.perf_counter() - t0
     return core, current, baseline, cur_cv
