@@ -65,11 +65,26 @@ def test_the_scan_finds_a_drag_that_grows_along_the_fall_and_nothing_in_noise():
     # CD +10 % per 10 min: the fall speed 5 % slower per 600 s, -0.083 m/s per 100 s
     grown = B.noise() - 10.0 * 0.05 * B.t / 600.0
     scan = {s["covariate"]: s for s in residual_scan([(B, grown, V)])}
-    t = scan["time since release (s)"]
+    t = scan["time since release (s, as the shared law has it)"]
     assert t["flagged"] and t["slope_ms"] == pytest.approx(-0.083, abs=3 * t["se_ms"])
     # a trend with height alone (a w profile, a law in Re) is not a trend within layers
     layered = B.noise() + 0.3 * np.sin(B.z / 1500.0)
     assert not any(s["flagged"] for s in residual_scan([(B, layered, V)]))
+
+
+def test_a_sondes_own_drag_factor_is_not_a_trend_in_time():
+    """A sonde 5 % fast reaches every height sooner: against the measured time its residual
+    would trend; against the law's time (release height and the law) it does not."""
+    B = _Batch(n_s=30, seed=5)
+    q = 1.0 + 0.05 * B.rng.standard_normal(len(B.sondes))
+    tops = 8000.0 + 200.0 * B.rng.random(len(B.sondes))   # released from about one height
+    B.z = tops[B.sonde] - 10.0 * q[B.sonde] * B.t          # measured: q times the law's speed
+    keep = B.z > 0
+    B.z, B.t, B.sonde = B.z[keep], B.t[keep], B.sonde[keep]
+    B.n = B.z.size
+    resid = 10.0 * (q[B.sonde] - 1.0) + B.noise(0.05)
+    scan = {s["covariate"]: s for s in residual_scan([(B, resid, np.full(B.n, 10.0))])}
+    assert not scan["time since release (s, as the shared law has it)"]["flagged"]
 
 
 def test_the_scan_finds_a_difference_between_flights():

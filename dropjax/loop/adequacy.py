@@ -35,9 +35,12 @@ T_MIN_S = 60.0          # the scan leaves out the first minute (release transien
 SCAN_LAYER_M = 250.0    # the height layers within which the scan compares sondes
 
 
-def coverage_test(per_sonde: dict) -> dict | None:
+def coverage_test(per_sonde: dict, df: float | None = None) -> dict | None:
     """Held-out coverage tested against nominal with sonde clustering. ``per_sonde``:
-    ``{sonde: [(inside 68 %, inside 95 %) per scored band mean]}``. None when fewer than 3
+    ``{sonde: [(inside 68 %, inside 95 %) per scored band mean]}``; ``df``: the degrees of
+    freedom of the intervals' SDs (fitting sondes - 1), whose own error moves every held-out
+    band together: its part of the share's SE, 2 k phi(k) / sqrt(2 df) (the normal share
+    inside +-k s for s off by a relative 1 / sqrt(2 df)), is added. None when fewer than 3
     held-out sondes have a scored band."""
     per = {s: v for s, v in per_sonde.items() if v}
     if len(per) < 3:
@@ -51,6 +54,9 @@ def coverage_test(per_sonde: dict) -> dict | None:
         g = len(n)
         se = np.sqrt(g / (g - 1) * np.sum((hits - share * n) ** 2)) / n.sum()
         se = max(se, np.sqrt(nominal * (1 - nominal) / n.sum()))
+        if df:
+            k = stats.norm.isf(0.5 * (1.0 - nominal))
+            se = float(np.hypot(se, 2.0 * k * stats.norm.pdf(k) / np.sqrt(2.0 * df)))
         out[f"z_{key}"] = float((share - nominal) / se)
     out["under_covered"] = bool(min(out["z_68"], out["z_95"]) < -Z_COVERAGE)
     return out
@@ -60,6 +66,24 @@ def _within_layer(x, key):
     """``x`` minus its mean over the samples of the same ``key`` (type and height layer)."""
     _, inv = np.unique(key, return_inverse=True)
     return x - (np.bincount(inv, x) / np.bincount(inv))[inv]
+
+
+def _law_time(S, fall_speed) -> np.ndarray:
+    """Time since release (s) as the shared law would have it: each sonde's first sample's
+    time plus the integral of dz / V_law down its samples. Not the measured time: a sonde
+    that falls faster than the law (its own q_s) reaches each height sooner, so the measured
+    time would correlate with its own residual."""
+    out = np.full(S.n, np.nan)
+    v = np.asarray(fall_speed, float)
+    for i in S.sondes:
+        idx = np.flatnonzero(S.sonde == i.index)
+        if idx.size == 0:
+            continue
+        idx = idx[np.argsort(S.t[idx], kind="stable")]
+        dz = np.maximum(-np.diff(S.z[idx]), 0.0)
+        vm = np.maximum(0.5 * (v[idx][1:] + v[idx][:-1]), 0.1)
+        out[idx] = S.t[idx[0]] + np.concatenate([[0.0], np.cumsum(dz / vm)])
+    return out
 
 
 def _scan_arrays(parts, group_by: str = "flight"):
@@ -86,7 +110,7 @@ def _scan_arrays(parts, group_by: str = "flight"):
             order[i.index] = rank[(k, i.index)]
         ok = np.isfinite(r) & (S.t >= T_MIN_S) & np.isfinite(vm[S.sonde])
         cols["r"].append(r[ok])
-        cols["t"].append(S.t[ok])
+        cols["t"].append(_law_time(S, fs)[ok])
         cols["key"].append(np.floor(S.z[ok] / SCAN_LAYER_M).astype(np.int64)
                            * (len(types) + 1) + typ[S.sonde[ok]])
         cols["cl"].append(base + S.sonde[ok])
@@ -128,7 +152,7 @@ def residual_scan(parts, group_by: str = "flight") -> list:
     a = _scan_arrays(parts, group_by)
     if a["r"].size < 100 or np.unique(a["cl"]).size < 4:
         return []
-    covs = {"time since release (s)": (a["t"], 100.0, "per 100 s"),
+    covs = {"time since release (s, as the shared law has it)": (a["t"], 100.0, "per 100 s"),
             "sonde's mean fall speed (m/s)": (a["v"], 1.0, "per m/s"),
             "launch order (sondes)": (a["order"], 10.0, "per 10 sondes")}
     rr = _within_layer(a["r"], a["key"])

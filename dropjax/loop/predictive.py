@@ -75,11 +75,30 @@ def _leave_one_group_out(model, S: FallSamples):
     return S.meas - cv.pred
 
 
-def _band_rows(sd_sonde: dict, sd_flight: dict | None, band_m: float) -> list:
+def _counts(bm: dict) -> dict:
+    """``{band: number of sondes}`` behind each interval of :func:`_interval`."""
+    out: dict = {}
+    for (_, k) in bm:
+        out[k] = out.get(k, 0) + 1
+    return out
+
+
+def multipliers(n: int) -> tuple[float, float]:
+    """The 68 % and 95 % half-widths in units of an SD estimated from ``n`` sondes: Student's
+    t with n - 1 degrees of freedom (1 and 1.96 for many sondes; 1.08 and 2.36 for 8)."""
+    from scipy import stats
+
+    df = max(n - 1, 1)
+    return float(stats.t.ppf(0.84, df)), float(stats.t.ppf(0.975, df))
+
+
+def _band_rows(sd_sonde: dict, sd_flight: dict | None, n_sonde: dict, n_flight: dict,
+               band_m: float) -> list:
     keys = sorted(set(sd_sonde) | set(sd_flight or {}))
     return [{"z_lo_m": k * band_m, "z_hi_m": (k + 1) * band_m,
-             "sd_new_sonde_ms": sd_sonde.get(k),
-             "sd_new_flight_ms": (sd_flight or {}).get(k)} for k in keys]
+             "sd_new_sonde_ms": sd_sonde.get(k), "n_sondes_new_sonde": n_sonde.get(k),
+             "sd_new_flight_ms": (sd_flight or {}).get(k),
+             "n_sondes_new_flight": n_flight.get(k)} for k in keys]
 
 
 def predictive_check(model, S: FallSamples, cv: CVResult, H: FallSamples | None,
@@ -87,15 +106,20 @@ def predictive_check(model, S: FallSamples, cv: CVResult, H: FallSamples | None,
     """The predictive intervals of the final ``model`` (fitted to ``S``; ``cv``: its
     cross-validation by sonde) per band, and their coverage on the held-out set ``H``
     (``shared_only_pred``: the model's shared-only prediction of ``H``)."""
-    sd_sonde = _interval(band_means(S, S.meas - cv.pred, band_m))
+    bm_sonde = band_means(S, S.meas - cv.pred, band_m)
+    sd_sonde, n_sonde = _interval(bm_sonde), _counts(bm_sonde)
     r_lofo = _leave_one_group_out(model, S)
-    sd_flight = _interval(band_means(S, r_lofo, band_m)) if r_lofo is not None else None
+    bm_flight = band_means(S, r_lofo, band_m) if r_lofo is not None else {}
+    sd_flight = _interval(bm_flight) if r_lofo is not None else None
+    n_flight = _counts(bm_flight)
     st = model.settings
     out = {"band_m": band_m, "group_by": st.group_by,
-           "bands": _band_rows(sd_sonde, sd_flight, band_m),
+           "bands": _band_rows(sd_sonde, sd_flight, n_sonde, n_flight, band_m),
            "method": ("RMS over the fitting sondes of their held-out band-mean residual "
                       "(shared part): cross-validation by sonde (new sonde), leave one "
-                      f"{st.group_by} out (new flight; needs 3 or more)")}
+                      f"{st.group_by} out (new flight; needs 3 or more); the 68 % and 95 % "
+                      "intervals are that SD times Student's t with (sondes - 1) df, as an "
+                      "SD estimated from few sondes asks")}
     if H is None or H.n == 0 or shared_only_pred is None:
         return out
     seen = set(st.sonde_groups)
@@ -103,20 +127,25 @@ def predictive_check(model, S: FallSamples, cv: CVResult, H: FallSamples | None,
     n = in68 = in95 = 0
     kinds = set()
     per_sonde: dict = {}
+    dfs = []
     for (s, k), v in band_means(H, H.meas - np.asarray(shared_only_pred), band_m).items():
         new_group = label.get(s, "") not in seen
-        sd = (sd_flight if new_group and sd_flight else sd_sonde).get(k)
+        flight = bool(new_group and sd_flight)
+        sd = (sd_flight if flight else sd_sonde).get(k)
         if sd is None:
             continue
-        kinds.add("new flight" if new_group and sd_flight else "new sonde")
+        cnt = (n_flight if flight else n_sonde)[k]
+        k68, k95 = multipliers(cnt)
+        kinds.add("new flight" if flight else "new sonde")
         n += 1
-        in68 += abs(v) <= sd
-        in95 += abs(v) <= 1.96 * sd
-        per_sonde.setdefault(s, []).append((abs(v) <= sd, abs(v) <= 1.96 * sd))
+        in68 += abs(v) <= k68 * sd
+        in95 += abs(v) <= k95 * sd
+        dfs.append(cnt - 1)
+        per_sonde.setdefault(s, []).append((abs(v) <= k68 * sd, abs(v) <= k95 * sd))
     out["heldout"] = {"n_band_means": n, "share_inside_68": in68 / n if n else None,
                       "share_inside_95": in95 / n if n else None,
                       "intervals_used": sorted(kinds)}
-    test = coverage_test(per_sonde)
+    test = coverage_test(per_sonde, float(np.median(dfs)) if dfs else None)
     if test is not None:
         out["heldout"].update(z_68=test["z_68"], z_95=test["z_95"], n_sondes=test["n_sondes"],
                               under_covered=test["under_covered"])
