@@ -119,7 +119,18 @@ def check_settings(cfg) -> None:
 
 def _law_name(cfg) -> str:
     k = cfg.drag_law.kind
-    return f"fitted ({cfg.drag_law.file})" if k == "fitted" else str(k)
+    name = f"fitted ({cfg.drag_law.file})" if k == "fitted" else str(k)
+    if str(cfg.model.name) == "alternative":
+        # the 3-DOF model flies the tunnel's CD(alpha), not the files' constant DragCoef: a
+        # law's cd_scale scales that table ('aspen' is then scale 1 on the tunnel's CD)
+        import jax.numpy as jnp
+
+        from dropjax import aero
+
+        cd0 = float(aero.coefficients(aero.prepare(aero.load_table()), jnp.asarray(0.0))[0])
+        name += (f" on the wind tunnel's CD(alpha) (CD {cd0:.2f} at alpha = 0), not the "
+                 "files' DragCoef: ASPEN's constant CD is model=point")
+    return name
 
 
 def run(cfg: DictConfig, out_dir: Path) -> dict:
