@@ -236,6 +236,8 @@ def build_report(*, core: dict, settings, data, holdout, kind: str, mixed: str, 
     has_h = holdout not in (None, "", [])
     report = {
         "dropjax_loop_report": 1,
+        "residual_sign": ("measured minus model fall speed (positive down): + falls faster "
+                          "than the model, the sign of replay's fall_speed_* keys"),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "data": {"fit": {"source": json_ready(data), "sondes": [i.as_dict() for i in S.sondes],
                          "n_samples": S.n, "rejected": rejected, "types": S.type_counts()},

@@ -108,6 +108,8 @@ def compare(batch, traj) -> dict:
         "n_sondes": len(sondes),
         "n_not_landed": int(sum(not s["landed"] for s in sondes)),
         "vz_rms_ms": float(np.sqrt(np.mean(r_all ** 2))),
+        "residual_sign": ("measured minus model: vz_* of vz (positive up), fall_speed_* of "
+                          "the fall speed (positive down: + falls faster than the model)"),
         "vz_mean_residual_ms": float(np.mean(r_all)),
         "fall_speed_mean_residual_ms": float(-np.mean(r_all)),
         "vz_rms_median_of_sondes_ms": float(np.median([s["vz_rms_ms"] for s in sondes
