@@ -170,7 +170,8 @@ def test_drag_law_terminal_speed_in_constant_air_is_the_closed_form():
     assert 0.32 * C.G == pytest.approx(0.5 * 0.6 * 0.09 * cd * v_cf**2, rel=1e-12)
 
 
-@pytest.mark.parametrize("model", ["point", "alternative"])
+# the alternative model's case is slow (22 s); the point model's checks the same chain rule
+@pytest.mark.parametrize("model", ["point", pytest.param("alternative", marks=pytest.mark.slow)])
 def test_gradient_in_the_drag_law_and_the_sounding_matches_finite_differences(model):
     zs = np.linspace(0.0, 3000.0, 60)
     p, T = atm.standard_atmosphere(zs)

@@ -108,6 +108,7 @@ def test_table_gradient_equals_central_fd_for_several_knots(alt_full):
         assert abs(g[k]) > 1e-3
 
 
+@pytest.mark.slow   # 28 s; the table gradient against central differences stays in the default run
 def test_table_recovered_over_visited_angles_and_constrained_knots_reported(alt_full):
     sim, obs, traj = alt_full
     truth = sim.params

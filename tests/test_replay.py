@@ -34,8 +34,8 @@ def test_replay_of_aspen_falls_with_aspen_law_has_no_bias():
 
 @pytest.mark.parametrize("effect, params, truth", [
     ("drag_vs_reynolds", {"beta": 0.25, "re_ref": 2.0e5}, (1.0, 0.25)),
-    ("drag_scale", {"c": 1.12}, (1.0 / 1.12, 0.0)),
-])
+    pytest.param("drag_scale", {"c": 1.12}, (1.0 / 1.12, 0.0), marks=pytest.mark.slow),
+])   # the scale alone is the Reynolds case with beta = 0: slow (14 s), run by hand
 def test_a_known_drag_law_is_recovered(effect, params, truth):
     """Synthetic falls (an independent NumPy generator: the closed-form steady fall, red air
     motion) with a known scale and Reynolds exponent: the fit through the replay recovers both
@@ -234,6 +234,7 @@ def test_calibrate_target_drag_law_fits_writes_a_loadable_law_and_scores_held_ou
     assert float(sim.params.drag.cd_scale) == pytest.approx(f["cd_scale"])
 
 
+@pytest.mark.slow   # 23 s; the loss gradient against finite differences stays in the default run
 def test_per_sonde_drag_factors_are_recovered_by_lbfgs_on_jax_grad():
     """Three sondes, each with its own drag offset (c = 1, 1.06, 1.12 on m/(CD A)): with a
     weak prior (sd 1) the shared scale times each q_s recovers 1/c_s; a tight prior (sd 0.2)

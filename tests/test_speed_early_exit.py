@@ -43,8 +43,9 @@ def _ens(name, g, times, n_save, rel=None, **kw):
 ATOL = 1e-12
 
 
-@pytest.mark.parametrize("name", ["point", "alternative"])
-@pytest.mark.parametrize("n_save", [41, 7])   # all land (~13 s of 20 s); none lands (3 s)
+@pytest.mark.parametrize("name, n_save", [  # all land (~13 s of 20 s); none lands (3 s)
+    ("point", 41), ("point", 7), ("alternative", 7),
+    pytest.param("alternative", 41, marks=pytest.mark.slow)])   # 11 s: the point case's check
 def test_early_exit_equals_masked_scan(name, n_save):
     g = _field()
     times = np.linspace(0.0, 60.0, 5)
