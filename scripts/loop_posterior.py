@@ -22,7 +22,10 @@ REAL = "../shared/data/real/pydropsonde_example"
 BATCHES = ("reynolds_plus_w", "heavier_plus_scatter", "flight_offset", "real_halo2024")
 
 
-def _loop(name: str, tmp: str):
+def _loop(name: str, tmp: str, sampling: dict):
+    """The loop on batch ``name`` with its final model sampled (``posterior.*`` settings)."""
+    import dataclasses
+
     from dropjax.loop import CriterionSettings, LoopSettings, run_loop
     from dropjax.loop.scenarios import write_scenario
 
@@ -37,33 +40,23 @@ def _loop(name: str, tmp: str):
         cfg.pop("hydra", None)   # the run folder's ${now:...} needs Hydra; not used here
         cfg.data = f"{REAL}/HALO/2024*/Level_1/*QC.nc"
         cfg.holdout = [f"{REAL}/HALO/2020*/Level_1/*QC.nc", f"{REAL}/P3/2020*/Level_1/*QC.nc"]
-        return run_loop(cfg.data, list(cfg.holdout), settings_from_config(cfg),
-                        log=lambda *a: None)
+        st = dataclasses.replace(settings_from_config(cfg), **sampling)
+        return run_loop(cfg.data, list(cfg.holdout), st, log=lambda *a: None)
     fit, hold = write_scenario(name, tmp, 1)
-    return run_loop(str(fit / "*QC.nc"), hold, LoopSettings(criterion=CriterionSettings(folds=3)),
-                    log=lambda *a: None)
+    st = LoopSettings(criterion=CriterionSettings(folds=3), **sampling)
+    return run_loop(str(fit / "*QC.nc"), hold, st, log=lambda *a: None)
 
 
 def run_one(name: str, warmup: int, samples: int, chains: int) -> dict:
-    from dropjax.loop import posterior
-    from dropjax.loop.fit import shared_covariance
-    from dropjax.loop.select import predict_shared_only
-
+    """The loop's own comparison (``report['posterior']``, ``run._sampled``) for one batch."""
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        res = _loop(name, tmp)
-        t_loop = time.perf_counter() - t0
-    m, S = res.model, res.fit_samples
-    law_cov = shared_covariance(m, S, S.meas - predict_shared_only(m, S))
-    d = posterior.posterior_data(m, S)
-    t0 = time.perf_counter()
-    draws = posterior.sample_posterior(d, num_warmup=warmup, num_samples=samples,
-                                       num_chains=chains)
-    t_nuts = time.perf_counter() - t0
-    q_sd = (float(np.std(np.log(m.q[np.unique(S.sonde)]))) if m.q is not None else None)
-    out = posterior.compare(d, draws, law_cov, res.report["w_profile"], q_sd)
+        res = _loop(name, tmp, {"posterior_samples": samples, "posterior_warmup": warmup,
+                                "posterior_chains": chains})
+        t_all = time.perf_counter() - t0
+    out = dict(res.report["posterior"])
     out.update(batch=name, final_effects=res.report["final_effects"],
-               loop_s=round(t_loop, 1), nuts_s=round(t_nuts, 1))
+               loop_s=round(t_all - out["seconds"], 1), nuts_s=round(out["seconds"], 1))
     return out
 
 

@@ -118,7 +118,9 @@ def loop_drag_law(model: Model, S: FallSamples, core: dict, source: str = "") ->
 
     **Returns:** a :class:`dropjax.fall.DragLawFile` (``.write(path)`` writes the YAML).
     """
-    names, cov = shared_covariance(model, S, S.meas - predict_shared_only(model, S))
+    sc = core.get("shared_covariance")   # the selection's (select._summary), else computed
+    names, cov = ((sc["names"], np.asarray(sc["cov"], float)) if sc else
+                  shared_covariance(model, S, S.meas - predict_shared_only(model, S)))
     values = {f"{n}.{nm}": float(v) for n, nms in model.shared_layout()
               for nm, v in zip(nms, model.shared[n])}
     counts = S.type_counts()

@@ -265,7 +265,7 @@ def compare(d: PosteriorData, draws: dict, law_cov, w_profile: dict | None = Non
                      "z": (loop - m) / s if loop is not None and s > 0 else None,
                      "se_ratio": (loop_se / s if loop_se is not None and s > 0 else None)})
 
-    theta = draws.get("theta")
+    per_type = type_draws(d, draws)
     for t, a in _type_rows(d).items():
         if not a.size:
             continue
@@ -275,7 +275,7 @@ def compare(d: PosteriorData, draws: dict, law_cov, w_profile: dict | None = Non
                 g[pos[nm]] = a[j]
         loop_val = float(np.exp(-a @ d.theta_fit))
         se = float(loop_val * np.sqrt(max(g @ np.asarray(cov) @ g, 0.0))) if names else None
-        row(f"cd_scale[{t}]", loop_val, se, np.exp(-theta @ a))
+        row(f"cd_scale[{t}]", loop_val, se, per_type[t][0])
     if d.beta_fit is not None:
         b = pos.get("drag_vs_reynolds.beta")
         se = float(np.sqrt(np.asarray(cov)[b, b])) if b is not None else None

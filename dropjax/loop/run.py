@@ -175,7 +175,6 @@ def _sampled(model, S, law, core, settings, log):
     """NUTS draws of the final model (``posterior.sample_posterior``): the comparison table of
     the report and the drag law with its SEs widened to the posterior SDs where larger."""
     from . import posterior
-    from .fit import shared_covariance
 
     t0 = time.perf_counter()
     d = posterior.posterior_data(model, S)
@@ -186,8 +185,9 @@ def _sampled(model, S, law, core, settings, log):
                                        num_chains=settings.posterior_chains)
     q_sd = (float(np.std(np.log(model.q[np.unique(S.sonde)]))) if model.q is not None
             else None)
-    table = posterior.compare(d, draws, shared_covariance(model, S, S.meas - predict_shared_only(
-        model, S)), core.get("w_profile"), q_sd)
+    sc = law.model["shared_covariance"]
+    table = posterior.compare(d, draws, (sc["names"], np.asarray(sc["cov"], float)),
+                              core.get("w_profile"), q_sd)
     law = posterior.widen_law(law, d, draws)
     table["seconds"] = time.perf_counter() - t0
     dg = table["diagnostics"]

@@ -518,6 +518,8 @@ def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
                if (s.get("backward") or {}).get("removed")]
     base_cv_rms = steps[0].get("rms_cv_before_ms") if added else cur_cv.rms
     hold = eval_name == "holdout"
+    # the law's sonde-clustered covariance, once: the w profile's law part and drag_law.yaml
+    names, cov = shared_covariance(current, S, S.meas - predict_shared_only(current, S))
     return {
         "steps": steps,
         "effects_added": added,
@@ -538,7 +540,7 @@ def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
                                     else mean_finite(S.meas - predict(baseline, S))),
         "mean_residual_after_ms": (mean_finite(H.meas - predict_heldout(current, H)) if hold
                                    else mean_finite(S.meas - cur_cv.pred)),
-        "w_profile": w_profile(current, S, shared_covariance(
-            current, S, S.meas - predict_shared_only(current, S))),
+        "w_profile": w_profile(current, S, (names, cov)),
+        "shared_covariance": {"names": names, "cov": np.asarray(cov).tolist()},
         "drag_by_height": drag_by_height(current, S),
     }
