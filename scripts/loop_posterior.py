@@ -100,6 +100,15 @@ def main(argv=None) -> int:
         import numpyro  # noqa: F401
     except ImportError:
         ap.error("numpyro is not installed: pip install -e '.[posterior]'")
+    from dropjax.loop import LoopSettings
+
+    if a.samples < 1:
+        ap.error(f"--samples {a.samples}: at least 1 draw (the loop without sampling is "
+                 "dropjax-loop)")
+    bad = LoopSettings(posterior_samples=a.samples, posterior_warmup=a.warmup,
+                       posterior_chains=a.chains).problems()
+    if bad:
+        ap.error("; ".join(bad))
     if a.json is not None:
         try:
             check_writable(a.json.parent)
