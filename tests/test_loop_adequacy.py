@@ -36,6 +36,9 @@ class _Batch:
         self.sondes = [_Info(k, source_file=f"D{k:03d}.nc") for k in range(n_s)]
         self.rng = rng
 
+    def sonde_slices(self):
+        return {int(k): np.flatnonzero(self.sonde == k) for k in np.unique(self.sonde)}
+
     def noise(self, sd=0.2):
         """Per-sonde red noise (a sonde's own w and drag), like real residuals."""
         out = np.empty(self.n)

@@ -75,10 +75,7 @@ def _law_time(S, fall_speed) -> np.ndarray:
     time would correlate with its own residual."""
     out = np.full(S.n, np.nan)
     v = np.asarray(fall_speed, float)
-    for i in S.sondes:
-        idx = np.flatnonzero(S.sonde == i.index)
-        if idx.size == 0:
-            continue
+    for idx in S.sonde_slices().values():   # one pass over the samples, not one per sonde
         idx = idx[np.argsort(S.t[idx], kind="stable")]
         dz = np.maximum(-np.diff(S.z[idx]), 0.0)
         vm = np.maximum(0.5 * (v[idx][1:] + v[idx][:-1]), 0.1)
@@ -102,11 +99,12 @@ def _scan_arrays(parts, group_by: str = "flight"):
         n_s = len(S.sondes) or 1
         typ = np.zeros(n_s, np.int64)
         vm, order, grp = np.full(n_s, np.nan), np.zeros(n_s), np.zeros(n_s, np.int64)
+        slices = S.sonde_slices()
         for i in S.sondes:
             typ[i.index] = types.index(i.type_label)
             grp[i.index] = labels.index(i.group_label(group_by))
-            sel = S.sonde == i.index
-            vm[i.index] = np.nanmean(fs[sel]) if sel.any() else np.nan
+            sel = slices.get(i.index)
+            vm[i.index] = np.nanmean(fs[sel]) if sel is not None else np.nan
             order[i.index] = rank[(k, i.index)]
         ok = np.isfinite(r) & (S.t >= T_MIN_S) & np.isfinite(vm[S.sonde])
         cols["r"].append(r[ok])
