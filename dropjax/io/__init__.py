@@ -8,13 +8,14 @@ Public API:
   stops a batch;
 * :class:`SondeFileError` - ``ValueError`` with ``.path``, ``.reason``, ``.code``;
 * :func:`write_aspen_qc_like` - synthetic files in the ASPEN QC layout (read back by
-  :func:`read_qc`).
+  :func:`read_qc`; in :mod:`dropjax.io.aspen_qc_writer`).
 
 The layout (dimension ``time`` in seconds since release, SI variables ``z, p, T, rh, u, v,
 vx, vy, vz, w_aspen, lat, lon, z_geopotential``, attributes) is described in
 :mod:`dropjax.io.common` and ``docs/real_data.md``.
 """
-from .aspen_qc import read_qc, write_aspen_qc_like
+from .aspen_qc import read_qc
+from .aspen_qc_writer import write_aspen_qc_like
 from .avaps_d import D_COLUMNS, find_release, is_avaps_d_name, read_avaps_d
 from .batch import BatchResult, apply_sonde_params, find_sonde_files, read_batch, sonde_type_key
 from .common import (

@@ -1,4 +1,5 @@
-"""ASPEN QC netCDF (``Level_1/D<date>_<time>QC.nc``): reader and a writer of the same layout.
+"""ASPEN QC netCDF (``Level_1/D<date>_<time>QC.nc``): the reader (the writer of the same layout,
+for tests and synthetic data, is :mod:`dropjax.io.aspen_qc_writer`).
 
 What the files hold (as found in the pydropsonde example data, ASPEN V4.0.2 / V4.0.4):
 
@@ -35,7 +36,7 @@ from .physical import check_consistency, mask_impossible
 
 _PARAM_RANGE = {k: v[:2] for k, v in SONDE_PARAM_RANGES.items()}
 
-__all__ = ["read_qc", "write_aspen_qc_like", "QC_REQUIRED", "QC_VARIABLES"]
+__all__ = ["read_qc", "QC_REQUIRED", "QC_VARIABLES"]
 
 # QC variable -> layout variable
 QC_VARIABLES = {
@@ -254,8 +255,6 @@ def _check_time_range(t, launch_offset: float, base, units, path) -> None:
                              "wrong time unit or launch_time?", "bad_time")
 
 
-# Over 80 lines: one pass down the file's variables in the order the format gives them
-# (sniff, open, time, units, sentinels, attributes); each step uses the previous ones.
 def read_qc(
     path,
     *,
@@ -272,6 +271,21 @@ def read_qc(
     ``allow_partial``) a partial fall.
     """
     path = Path(path)
+    raw = _open_qc(path)
+    t, time_utc, release_utc = _qc_times(raw, path)
+    data, absent = _qc_variables(raw, t, path)
+    check_time_base(time_utc, release_utc, path)
+    attrs = _qc_attrs(raw.attrs, path, release_utc, absent)
+    ds = mask_impossible(build_sonde_dataset(time_utc, release_utc, data, attrs), path)
+    ds = check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
+                    allow_partial=allow_partial)
+    return check_consistency(ds, path)
+
+
+def _open_qc(path: Path) -> xr.Dataset:
+    """The file loaded into memory (and closed), after a sniff of its first bytes: a missing,
+    empty or non-netCDF file, one netCDF cannot open, or one without the required variables
+    is refused here with its own reason, before any value is looked at."""
     _sniff(path)
     try:
         with xr.open_dataset(path, decode_times=False, mask_and_scale=True) as raw:
@@ -285,7 +299,12 @@ def read_qc(
         raise SondeFileError(
             path, f"missing variables {missing} (required: {list(QC_REQUIRED)})",
             "missing_variables")
-    t = _numeric(raw, "time", path)
+    return raw
+
+
+def _check_time_order(t: np.ndarray, path) -> None:
+    """``time`` must be one strictly monotonic run of finite values (either direction: ASPEN
+    stores surface first); the first offending step is named, in the run's own direction."""
     if t.ndim != 1 or t.size < 2:
         raise SondeFileError(path, f"'time' has shape {t.shape}, need >= 2 samples", "corrupt")
     if not np.isfinite(t).all():
@@ -301,6 +320,14 @@ def read_qc(
             path, f"{kind} times: 'time'[{k + 1}] = {t[k + 1]:.3f} s after 'time'[{k}] = "
             f"{t[k]:.3f} s ({int(np.sum(dt * direction <= 0))} such steps)",
             "non_monotonic_time")
+
+
+def _qc_times(raw: xr.Dataset, path) -> tuple[np.ndarray, np.ndarray, np.datetime64]:
+    """(``time`` in seconds, its UTC instants, the release instant): the order checked in the
+    file's units, then the units parsed and the launch offset applied; the range is checked in
+    float seconds before any datetime64[ns] arithmetic (which would wrap silently)."""
+    t = _numeric(raw, "time", path)
+    _check_time_order(t, path)
     base, scale = parse_time_units(raw["time"].attrs.get("units", ""), path)
     t = t * scale  # seconds from here on
     launch_offset = 0.0
@@ -310,9 +337,13 @@ def read_qc(
             launch_offset = float(lt[0]) * scale
     _check_time_range(t, launch_offset, base, raw["time"].attrs.get("units", ""), path)
     to_ns = lambda s: (np.asarray(s) * 1e9).round().astype("timedelta64[ns]")  # noqa: E731
-    time_utc = base + to_ns(t)
-    release_utc = base + to_ns(launch_offset)
+    return t, base + to_ns(t), base + to_ns(launch_offset)
 
+
+def _qc_variables(raw: xr.Dataset, t: np.ndarray, path) -> tuple[dict, list[str]]:
+    """The layout's variables in SI (``QC_VARIABLES``), with the sentinels beyond the
+    ``_FillValue`` as NaN, and the QC names the file lacks (reported, not an error: only
+    ``QC_REQUIRED`` must be there)."""
     data = {}
     absent = []
     for qc_name, name in QC_VARIABLES.items():
@@ -326,11 +357,15 @@ def read_qc(
         for s in _SENTINELS.get(qc_name, ()):
             values[np.isclose(values, s, rtol=0.0, atol=1e-3)] = np.nan
         data[name] = _convert(qc_name, values, raw[qc_name].attrs.get("units"), path)
+    return data, absent
 
-    check_time_base(time_utc, release_utc, path)
-    ga = raw.attrs
+
+def _qc_attrs(ga: dict, path, release_utc, absent: list[str]) -> dict:
+    """The layout's attributes from ASPEN's global ones: the fall-model settings in SI
+    (checked), ASPEN's identification and comments as strings, and what the reader knows about
+    ASPEN's time labels."""
     params = _sonde_params(ga, path)
-    attrs = {
+    return {
         "sonde_id": str(_attr(ga, "SondeId", "") or ""),
         "launch_time": str(np.datetime_as_string(release_utc, unit="ms")) + "Z",
         "source_file": str(path),
@@ -350,126 +385,3 @@ def read_qc(
                          "instant's fraction of a second (0-0.97 s in the example data)",
         "absent_variables": ",".join(absent),
     }
-    ds = mask_impossible(build_sonde_dataset(time_utc, release_utc, data, attrs), path)
-    ds = check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
-                    allow_partial=allow_partial)
-    return check_consistency(ds, path)
-
-
-# --------------------------------------------------------------------------- writer
-_FILL = -999.0
-
-
-# Over 80 lines: ASPEN's layout written variable by variable, mirroring read_qc.
-def write_aspen_qc_like(ds: xr.Dataset, path, attrs: dict | None = None, *,
-                        dtype: str = "float32", fill_value: float = _FILL,
-                        aspen_time_labels: bool = False) -> Path:
-    """Write a sonde in the common layout as an ASPEN-QC-like netCDF file.
-
-    Same variable names and units as ASPEN (``pres`` hPa, ``tdry`` degC, ``rh`` percent,
-    ``u_wind``, ``v_wind``, ``wspd``, ``wdir``, ``w_wind``, ``dz``, ``alt``, ``gpsalt``,
-    ``lat``, ``lon``), surface-first order, NaN written as ``fill_value`` (-999, declared as
-    ``_FillValue`` and ``missing_value``), time as "seconds since <launch second> UTC" with a
-    scalar ``launch_time``, and ASPEN's global attributes as strings (``DropSondeMass`` g,
-    ``ChuteArea`` cm^2, ``DragCoef``, ``SondeId``, ``SondeModel``, ``Comment``, ...).
-
-    ``ds`` needs ``time`` (s since release) and any of the layout variables; missing ones are
-    written all-missing. ``attrs`` overrides/extends the global attributes (values are written
-    as strings, like ASPEN). ``ds.attrs['launch_time']`` (ISO string) sets the time reference;
-    default 2000-01-01T00:00:00; the units carry its milliseconds, so that ``read_qc`` gives
-    back the same ``time`` and ``time_utc``. ``aspen_time_labels=True`` reproduces ASPEN's
-    labelling instead: reference truncated to the launch second while ``time`` still counts
-    from the launch instant (``time_utc`` then lags by the launch's fraction of a second, as in
-    real QC files). ``dtype`` float32 as ASPEN (about 1 mm in altitude, 0.01 Pa in pressure);
-    float64 for exact round trips. Returns the path.
-    """
-    path = Path(path)
-    t_rel = np.asarray(ds["time"].values, dtype=np.float64)
-    launch = str(ds.attrs.get("launch_time", "2000-01-01T00:00:00")).rstrip("Z")
-    launch64 = np.datetime64(launch, "ns")
-    if aspen_time_labels:
-        ref = np.datetime_as_string(launch64.astype("datetime64[s]"), unit="s")
-    else:
-        ref = np.datetime_as_string(launch64, unit="ms")
-    t_file = t_rel  # ASPEN: time counted from the launch instant, launch_time = 0
-    order = np.argsort(t_file)[::-1]  # surface first: time decreasing
-
-    def col(name, scale=1.0, shift=0.0):
-        if name in ds:
-            return (np.asarray(ds[name].values, dtype=np.float64) - shift) * scale
-        return np.full(t_rel.shape, np.nan)
-
-    u, v = col("u"), col("v")
-    wspd = np.hypot(u, v)
-    wdir = np.mod(np.degrees(np.arctan2(-u, -v)), 360.0)  # direction the wind comes FROM
-    fields = {
-        "pres": (col("p", 0.01), {"long_name": "pressure", "units": "hPa",
-                                  "standard_name": "air_pressure"}),
-        "tdry": (col("T", 1.0, 273.15), {"long_name": "dry bulb temperature", "units": "degC",
-                                         "standard_name": "air_temperature"}),
-        "rh": (col("rh", 100.0), {"long_name": "relative humidity", "units": "percent",
-                                  "standard_name": "relative_humidity"}),
-        "u_wind": (u, {"long_name": "u component of winds", "units": "m/s",
-                       "standard_name": "eastward_wind"}),
-        "v_wind": (v, {"long_name": "v component of winds", "units": "m/s",
-                       "standard_name": "northward_wind"}),
-        "w_wind": (col("w_aspen"), {"long_name": "vertical component of winds", "units": "m/s",
-                                    "standard_name": "upward_air_velocity"}),
-        "wspd": (wspd, {"long_name": "wind speed", "units": "m/s",
-                        "standard_name": "wind_speed"}),
-        "wdir": (wdir, {"long_name": "wind direction", "units": "degree",
-                        "standard_name": "wind_from_direction"}),
-        "dz": (col("vz"), {"long_name": "vertical velocity", "units": "m/s"}),
-        "alt": (col("z_geopotential"), {"long_name": "altitude above MSL", "units": "meters",
-                                        "positive": "up"}),
-        "gpsalt": (col("z"), {"long_name": "gps reported altitude above MSL", "units": "meters",
-                              "positive": "up"}),
-        "lat": (col("lat"), {"long_name": "north latitude", "units": "degree",
-                             "standard_name": "latitude"}),
-        "lon": (col("lon"), {"long_name": "east longitude", "units": "degree",
-                             "standard_name": "longitude"}),
-    }
-    units = f"seconds since {ref.replace('T', ' ')} UTC"
-    data_vars = {}
-    encoding = {}
-    for name, (values, vattrs) in fields.items():
-        data_vars[name] = ("time", values[order].astype(dtype), vattrs)
-        encoding[name] = {"_FillValue": np.array(fill_value, dtype=dtype),
-                          "missing_value": np.array(fill_value, dtype=dtype)}
-    data_vars["launch_time"] = ((), np.int32(0),
-                                {"long_name": "sounding launch time", "units": units})
-    out = xr.Dataset(data_vars, coords={
-        "time": ("time", t_file[order], {"long_name": "time since launch time", "units": units,
-                                         "calendar": "standard", "axis": "T"})})
-    encoding["time"] = {"dtype": "float64", "_FillValue": None}
-    encoding["launch_time"] = {"dtype": "int32"}
-
-    def g(key, scale):
-        x = ds.attrs.get(key, np.nan)
-        try:
-            x = float(x) * scale
-        except (TypeError, ValueError):
-            return ""
-        return "" if not np.isfinite(x) else f"{x:g}"
-
-    gattrs = {
-        "Conventions": "CF-1.6",
-        "featureType": "trajectory",
-        "AspenVersion": "dropjax write_aspen_qc_like (synthetic, ASPEN QC layout)",
-        "DropSondeMass": g("mass_kg", 1000.0),
-        "ChuteArea": g("chute_area_m2", 1.0e4),
-        "DragCoef": g("drag_coef", 1.0),
-        "SondeId": str(ds.attrs.get("sonde_id", "")),
-        "SondeModel": str(ds.attrs.get("SondeModel", "RSS421")),
-        "Comment": str(ds.attrs.get("aspen_comment", "synthetic")),
-        "DropsondeHitSfc": "1",
-        "PlatformType": str(ds.attrs.get("platform", "")),
-        "Project": str(ds.attrs.get("project", "")),
-        "Flight": str(ds.attrs.get("flight", "")),
-    }
-    for k, val in (attrs or {}).items():
-        gattrs[str(k)] = str(val)
-    out.attrs = gattrs
-    path.parent.mkdir(parents=True, exist_ok=True)
-    out.to_netcdf(path, encoding=encoding, format="NETCDF4")
-    return path

@@ -209,8 +209,6 @@ def _mask_motion(cols: dict, path):
                    "negative speed masked")
 
 
-# Over 80 lines: a line-oriented parser of the D format (header, rows, trailer) whose
-# steps share the parsed columns; split, it would pass a dozen arrays around.
 def read_avaps_d(
     path,
     *,
@@ -236,6 +234,43 @@ def read_avaps_d(
     path = Path(path)
     sp = check_sonde_params(dict(sonde_params or {}), "sonde_params")
     header, tags, rows, row_lines = _parse(path)
+    _check_rows(path, tags, rows, row_lines)
+    utc, kind, num, cols = _columns(path, rows)
+    launch_obs = _aircraft_row(num, kind)
+    keep = kind != "A"
+    utc, kind = utc[keep], kind[keep]
+    cols = {k: v[keep] for k, v in cols.items()}
+    _check_times(path, utc)
+    t0 = utc[0]
+    tsec = (utc - t0).astype(np.int64) * 1e-9
+    t_lau, t_rel, release_source = _release(path, tags, t0, tsec, kind, cols, detect_release)
+    release_utc = t0 + np.timedelta64(int(round(t_rel * 1e9)), "ns")
+    if not include_prelaunch:
+        sel = tsec >= t_rel - 1e-6
+        utc = utc[sel]
+        cols = {k: v[sel] for k, v in cols.items()}
+    ids = np.array([r[2] for r, k in zip(rows, keep) if k])
+    check_time_base(utc, release_utc, path)
+    masked_motion = _mask_motion(cols, path)
+    attrs = _d_attrs(path, header, tags, rows, ids, tsec >= t_rel - 1e-6,
+                     _fall_model_attrs(sp, bool(sonde_params)),
+                     {"release_source": release_source,
+                      "avaps_launch_detect_time": float(t_lau - t_rel)})
+    attrs.update(launch_obs)
+    ds = mask_impossible(build_sonde_dataset(utc, release_utc, _layout_data(cols), attrs), path)
+    if masked_motion:
+        ds.attrs["n_masked"] += masked_motion[0]
+        ds.attrs["masked_outliers"] = "; ".join(
+            x for x in (ds.attrs["masked_outliers"], masked_motion[1]) if x)
+    ds = check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
+                    allow_partial=allow_partial)
+    return check_consistency(ds, path)
+
+
+def _check_rows(path, tags: dict, rows: list, row_lines: list) -> None:
+    """Every data line complete (20 fields, a status like ``S00``) and an END line: a short
+    last line or a missing END means a truncated file, a bad line inside a complete one a
+    corrupt file; the first such line is named."""
     truncated_end = "END" not in tags
     bad = [i for i, r in enumerate(rows) if len(r) != _NFIELDS or not _STATUS_RE.match(r[1])]
     if bad:
@@ -255,6 +290,11 @@ def read_avaps_d(
         raise SondeFileError(path, f"truncated file: no END line after {len(rows)} data lines "
                              f"(last at line {row_lines[-1]})", "truncated")
 
+
+def _columns(path, rows: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """(UTC of each row, its status letter, the numeric fields as read, the numeric columns by
+    name with sentinels and the status's bad PTU / bad GPS groups as NaN). The raw numbers are
+    kept for the aircraft row, whose values are observations, not sonde data."""
     status = np.array([r[1] for r in rows])
     kind = np.array([s[0] for s in status])
     try:
@@ -273,8 +313,12 @@ def read_avaps_d(
         cols[name][bad_ptu] = np.nan
     for name in _GPS_FIELDS:
         cols[name][bad_gps] = np.nan
+    return utc, kind, num, cols
 
-    # the aircraft row: launch observations, not sonde data
+
+def _aircraft_row(num: np.ndarray, kind: np.ndarray) -> dict:
+    """The aircraft row (status ``A``): the aircraft's own p, T, wind and position at launch,
+    kept as ``launch_obs_*`` attributes (not sonde data); {} when the file has none."""
     attrs_extra = {}
     a_rows = np.flatnonzero(kind == "A")
     if a_rows.size:
@@ -284,9 +328,12 @@ def read_avaps_d(
                           ("lat", "latitude"), ("lon", "longitude"), ("alt_m", "gps_alt")):
             attrs_extra[f"launch_obs_{key}"] = float(num[a, [c[0] for c in D_COLUMNS].index(
                 name) - 5])
-    keep = kind != "A"
-    utc, kind, status = utc[keep], kind[keep], status[keep]
-    cols = {k: v[keep] for k, v in cols.items()}
+    return attrs_extra
+
+
+def _check_times(path, utc: np.ndarray) -> None:
+    """At least two sonde rows, strictly increasing in time (the rows are the time base: a
+    duplicated or backward step is refused, naming the first one)."""
     if utc.size < 2:
         raise SondeFileError(path, f"only {utc.size} sonde data lines", "empty")
     dt = np.diff(utc).astype(np.int64)
@@ -298,8 +345,13 @@ def read_avaps_d(
             f"after row {k + 1} at {np.datetime_as_string(utc[k], 'ms')} "
             f"({int((dt <= 0).sum())} such steps)", "non_monotonic_time")
 
-    t0 = utc[0]
-    tsec = (utc - t0).astype(np.int64) * 1e-9
+
+def _release(path, tags: dict, t0, tsec: np.ndarray, kind: np.ndarray, cols: dict,
+             detect_release: bool) -> tuple[float, float, str]:
+    """(AVAPS's launch detect, the release, how the release was found), in seconds after the
+    first sonde row. The launch detect is the ``LAU`` line, else the first ``S`` row; the
+    release is that or, with ``detect_release``, what :func:`find_release` sees in the GPS
+    motion. No release at all is an error: the time axis would have no zero."""
     lau = tags.get("LAU", [])
     if lau:
         f = lau[0].split()
@@ -321,24 +373,14 @@ def read_avaps_d(
     if not np.isfinite(t_rel):
         raise SondeFileError(path, "no release: no LAU line, no S rows and no fall in the GPS "
                              "data", "no_release")
-    release_utc = t0 + np.timedelta64(int(round(t_rel * 1e9)), "ns")
-    if not include_prelaunch:
-        sel = tsec >= t_rel - 1e-6
-        utc = utc[sel]
-        cols = {k: v[sel] for k, v in cols.items()}
+    return t_lau, t_rel, release_source
 
-    ids = np.array([r[2] for r, k in zip(rows, keep) if k])
-    ids_fall = ids[tsec >= t_rel - 1e-6]
-    vals, counts = np.unique(ids_fall if ids_fall.size else ids, return_counts=True)
-    sonde_id = str(vals[np.argmax(counts)])
-    all_ids = list(dict.fromkeys(ids.tolist()))
-    sta = tags.get("STA", [""])[0].split()
-    sta_id = sta[0] if sta else ""
 
-    check_time_base(utc, release_utc, path)
-    masked_motion = _mask_motion(cols, path)
+def _layout_data(cols: dict) -> dict:
+    """The layout's SI variables from the D columns; the GPS "wind" (the sonde's own motion,
+    direction it moves FROM) becomes the velocity components ``vx``, ``vy``."""
     d = np.deg2rad(cols["wind_dir"])
-    data = {
+    return {
         "z": cols["gps_alt"],
         "z_geopotential": cols["geopot_alt"],
         "p": cols["pressure"] * 100.0,
@@ -350,41 +392,50 @@ def read_avaps_d(
         "lat": cols["latitude"],
         "lon": cols["longitude"],
     }
-    sid_type = header.get("Sonde ID/Type/Rev/Built/Sensors", "")
-    parts = [p.strip() for p in sid_type.split(",")]
-    mass = sp.get("mass_kg", np.nan)
-    area = sp.get("chute_area_m2", np.nan)
-    attrs = {
-        "sonde_id": sonde_id,
-        "sonde_id_header": sta_id,
-        "sonde_ids_in_file": ",".join(all_ids),
+
+
+def _d_attrs(path, header: dict, tags: dict, rows: list, ids: np.ndarray,
+             in_fall: np.ndarray, fall_model: dict, release: dict) -> dict:
+    """The layout's attributes: identification and provenance from the header and the rows,
+    with the fall-model settings and the release (found elsewhere) in their places. The sonde
+    id is the most common one among the in-fall rows (a stray id from the aircraft's receiver
+    does not win), the others are listed; model and revision come from the
+    ``Sonde ID/Type/Rev`` line."""
+    ids_fall = ids[in_fall]
+    vals, counts = np.unique(ids_fall if ids_fall.size else ids, return_counts=True)
+    sta = tags.get("STA", [""])[0].split()
+    parts = [p.strip() for p in header.get("Sonde ID/Type/Rev/Built/Sensors", "").split(",")]
+    return {
+        "sonde_id": str(vals[np.argmax(counts)]),
+        "sonde_id_header": sta[0] if sta else "",
+        "sonde_ids_in_file": ",".join(dict.fromkeys(ids.tolist())),
         "source_file": str(path),
         "file_kind": "avaps_d",
-        "mass_kg": mass,
-        "chute_area_m2": area,
-        "drag_coef": sp.get("drag_coef", np.nan),
-        "sonde_params_source": "user (sonde_params)" if sonde_params else
-        "not in the D file header (no mass, chute area or drag coefficient there)",
-        "sonde_type": classify_sonde_type(float(mass), float(area)),
+        **fall_model,
         "SondeModel": parts[4] if len(parts) > 4 else "",
         "sonde_rev": parts[2] if len(parts) > 2 else "",
         # like the QC 'Comment': the operator's comment (without the name) + standard comments
         "aspen_comment": ", ".join(x for x in (
             header.get("Operator Name/Comments", "").partition(",")[2].strip(),
             header.get("Standard Comments", "")) if x),
-        "release_source": release_source,
-        "avaps_launch_detect_time": float(t_lau - t_rel),
+        **release,
         "avaps_channel": rows[0][0].replace("AVAPS-D", ""),
         "project": header.get("Project Name/Mission ID", ""),
         "platform": header.get("Aircraft Type/ID", ""),
         "format": (tags.get("FMT", [""])[0].split("  ")[0]).strip(),
     }
-    attrs.update(attrs_extra)
-    ds = mask_impossible(build_sonde_dataset(utc, release_utc, data, attrs), path)
-    if masked_motion:
-        ds.attrs["n_masked"] += masked_motion[0]
-        ds.attrs["masked_outliers"] = "; ".join(
-            x for x in (ds.attrs["masked_outliers"], masked_motion[1]) if x)
-    ds = check_fall(ds, path, min_fall_m=min_fall_m, max_gap_s=max_gap_s,
-                    allow_partial=allow_partial)
-    return check_consistency(ds, path)
+
+
+def _fall_model_attrs(sp: dict, given: bool) -> dict:
+    """The fall-model settings, which a D file never holds: the user's ``sonde_params`` or NaN,
+    and the sonde type they imply."""
+    mass = sp.get("mass_kg", np.nan)
+    area = sp.get("chute_area_m2", np.nan)
+    return {
+        "mass_kg": mass,
+        "chute_area_m2": area,
+        "drag_coef": sp.get("drag_coef", np.nan),
+        "sonde_params_source": "user (sonde_params)" if given else
+        "not in the D file header (no mass, chute area or drag coefficient there)",
+        "sonde_type": classify_sonde_type(float(mass), float(area)),
+    }

@@ -11,7 +11,7 @@ import xarray as xr
 
 from .aspen_qc import read_qc
 from .avaps_d import is_avaps_d_name, read_avaps_d
-from .common import SondeFileError, check_sonde_params
+from .common import SondeFileError, check_sonde_params, classify_sonde_type
 from .pydropsonde_l2 import is_level2_name, read_level2
 
 __all__ = ["BatchResult", "read_batch", "find_sonde_files", "sonde_type_key",
@@ -117,8 +117,6 @@ def sonde_type_key(ds: xr.Dataset) -> tuple:
 
 def _describe(key: tuple) -> str:
     if key[0] == "params":
-        from .common import classify_sonde_type
-
         cd = "?" if key[3] is None else f"{key[3]:g}"
         return (f"{key[1] * 1000:.0f} g / {key[2] * 1e4:.0f} cm^2 / CD {cd} "
                 f"({classify_sonde_type(key[1], key[2])})")
@@ -153,63 +151,86 @@ def read_batch(
     except SondeFileError as err:  # an empty folder: said, not silent
         result.reject(err)
         paths = []
+    _read_all(result, paths, qc_kwargs or {}, d_kwargs or {})
+    if mixed == "reject" and result.sondes:
+        _reject_without_params(result)
+    if mixed == "reject" and result.sondes:
+        _reject_mixed_types(result, reference_type)
+    _mark_shared_ids(result.sondes)
+    return result
+
+
+def _read_all(result: BatchResult, paths: list[Path], qc_kwargs: dict, d_kwargs: dict) -> None:
+    """Each file read into ``result.sondes`` or its reason into ``result.rejected``: a bad file,
+    or a bug in a reader, must not stop a batch of a thousand."""
     for path in paths:
         try:
-            result.sondes.append(_read_one(path, qc_kwargs or {}, d_kwargs or {}))
+            result.sondes.append(_read_one(path, qc_kwargs, d_kwargs))
         except SondeFileError as err:
             result.reject(err)
         except Exception as exc:  # a reader bug must not stop the batch either
             result.reject(SondeFileError(path, f"unexpected {type(exc).__name__}: {exc}",
                                          "corrupt"))
 
-    if mixed == "reject" and result.sondes:
-        # a QC file without m, A, CD is not of another type: it lacks its settings
-        no_params = [ds for ds in result.sondes if ds.attrs.get("file_kind") == "aspen_qc"
-                     and sonde_type_key(ds)[0] != "params"]
-        for ds in no_params:
-            a = ds.attrs
-            result.reject(SondeFileError(
-                a.get("source_file", "?"), "no fall-model settings in the file: "
-                f"DropSondeMass -> mass_kg={a.get('mass_kg')}, ChuteArea -> "
-                f"chute_area_m2={a.get('chute_area_m2')} (needed to compare sonde types; "
-                "pass mixed='keep' to read it anyway)", "no_sonde_params"))
-        result.sondes = [ds for ds in result.sondes if all(ds is not x for x in no_params)]
-    if mixed == "reject" and result.sondes:
-        keep = []
-        by_kind: dict[str, list[xr.Dataset]] = {}
-        for ds in result.sondes:
-            by_kind.setdefault(ds.attrs.get("file_kind", ""), []).append(ds)
-        for group in by_kind.values():
-            keys = [sonde_type_key(ds) for ds in group]
-            if reference_type is not None:
-                ref = sonde_type_key(xr.Dataset(attrs=dict(reference_type)))
-                n_ref = sum(k == ref for k in keys)
-            else:
-                ref, n_ref = Counter(keys).most_common(1)[0]
-            for ds, key in zip(group, keys):
-                if key == ref:
-                    keep.append(ds)
-                    continue
-                src = "the reference type" if reference_type is not None else "the batch's"
-                result.reject(SondeFileError(
-                    ds.attrs.get("source_file", "?"),
-                    f"mixed sonde types in one batch: {_describe(key)} differs from {src} "
-                    f"{_describe(ref)} ({n_ref} of {len(group)} sondes); pass mixed='keep' "
-                    "to keep it", "mixed_sonde_type"))
-        order = {id(ds): i for i, ds in enumerate(result.sondes)}
-        result.sondes = sorted(keep, key=lambda ds: order[id(ds)])
 
-    ids: dict[tuple, list[str]] = {}
+def _reject_without_params(result: BatchResult) -> None:
+    """QC files without ASPEN's fall-model settings rejected: such a file is not of another
+    type, it lacks the settings that a type comparison needs (D files never have them and are
+    compared by their sonde revision instead)."""
+    no_params = [ds for ds in result.sondes if ds.attrs.get("file_kind") == "aspen_qc"
+                 and sonde_type_key(ds)[0] != "params"]
+    for ds in no_params:
+        a = ds.attrs
+        result.reject(SondeFileError(
+            a.get("source_file", "?"), "no fall-model settings in the file: "
+            f"DropSondeMass -> mass_kg={a.get('mass_kg')}, ChuteArea -> "
+            f"chute_area_m2={a.get('chute_area_m2')} (needed to compare sonde types; "
+            "pass mixed='keep' to read it anyway)", "no_sonde_params"))
+    result.sondes = [ds for ds in result.sondes if all(ds is not x for x in no_params)]
+
+
+def _reject_mixed_types(result: BatchResult, reference_type: dict | None) -> None:
+    """Within each file kind, the sondes whose type differs from the reference (or the kind's
+    most common type) rejected, naming both types; one fit must not mix fall models. The kept
+    sondes stay in the order they were read."""
+    keep = []
+    by_kind: dict[str, list[xr.Dataset]] = {}
     for ds in result.sondes:
+        by_kind.setdefault(ds.attrs.get("file_kind", ""), []).append(ds)
+    for group in by_kind.values():
+        keys = [sonde_type_key(ds) for ds in group]
+        if reference_type is not None:
+            ref = sonde_type_key(xr.Dataset(attrs=dict(reference_type)))
+            n_ref = sum(k == ref for k in keys)
+        else:
+            ref, n_ref = Counter(keys).most_common(1)[0]
+        for ds, key in zip(group, keys):
+            if key == ref:
+                keep.append(ds)
+                continue
+            src = "the reference type" if reference_type is not None else "the batch's"
+            result.reject(SondeFileError(
+                ds.attrs.get("source_file", "?"),
+                f"mixed sonde types in one batch: {_describe(key)} differs from {src} "
+                f"{_describe(ref)} ({n_ref} of {len(group)} sondes); pass mixed='keep' "
+                "to keep it", "mixed_sonde_type"))
+    order = {id(ds): i for i, ds in enumerate(result.sondes)}
+    result.sondes = sorted(keep, key=lambda ds: order[id(ds)])
+
+
+def _mark_shared_ids(sondes: list[xr.Dataset]) -> None:
+    """``shares_sonde_id_with`` (the other files' names) on sondes of one file kind that share
+    a sonde id: a reused id or a file read twice, which a per-sonde fit must know about."""
+    ids: dict[tuple, list[str]] = {}
+    for ds in sondes:
         key = (ds.attrs.get("file_kind", ""), str(ds.attrs.get("sonde_id", "")))
         ids.setdefault(key, []).append(Path(str(ds.attrs.get("source_file", ""))).name)
-    for ds in result.sondes:
+    for ds in sondes:
         key = (ds.attrs.get("file_kind", ""), str(ds.attrs.get("sonde_id", "")))
         me = Path(str(ds.attrs.get("source_file", ""))).name
         others = [n for n in ids.get(key, []) if n != me]
         if key[1] and others:
             ds.attrs["shares_sonde_id_with"] = ",".join(others)
-    return result
 
 
 def apply_sonde_params(datasets, sonde_params: dict) -> None:
@@ -218,8 +239,6 @@ def apply_sonde_params(datasets, sonde_params: dict) -> None:
     they imply; files with their own settings keep them. A setting no real sonde has (0,
     negative, inf, 1e9, not a number; see `SONDE_PARAM_RANGES`) raises a ValueError naming it,
     the value and the range."""
-    from .common import classify_sonde_type
-
     sonde_params = check_sonde_params(dict(sonde_params), "sonde_params")
     for ds in datasets:
         if not all(float(ds.attrs.get(k, np.nan)) > 0 for k in sonde_params):
