@@ -141,8 +141,11 @@ def simulate_drop(model, params, wind, t_release, release: Release, dt, n_inner:
 # scan would. That skips the steps a masked scan spends on landed sondes (36 % of them in the
 # paper's 80 s runs; docs/performance.md has the measured gain). A `while_loop` has no
 # reverse-mode derivative, so derivatives go through a `custom_jvp` whose rule is the JVP of
-# the masked scan: `jax.jvp`/`jacfwd` and `jax.grad` (which transposes that JVP) see exactly
-# the differentiable scan, and its primal values are the same numbers.
+# `_skipping_scan`: the same saved intervals in a `lax.scan` whose step skips (`lax.cond`)
+# once all have landed. `jax.jvp`/`jacfwd` and `jax.grad` (which transposes that JVP) see a
+# differentiable scan with the masked scan's numbers (a landed sonde's state is frozen, so
+# its tangent passes a skipped interval unchanged, as through the masked steps), and
+# forward mode skips the landed intervals' tangent work as the forward run skips theirs.
 
 
 def _ensemble(model, params, wind, release_times, release, z_ground, dt, n_inner: int,
@@ -163,25 +166,57 @@ def _masked_scan(static, params, wind, release_times, release, z_ground, dt) -> 
     return jax.vmap(one, in_axes=axes)(params, wind, release_times, release, z_ground)
 
 
-def _until_landed(static, params, wind, release_times, release, z_ground, dt) -> Trajectory:
-    """`_masked_scan`'s result, integrating saved intervals only until all sondes have landed."""
-    model, n_inner, n_save, _, axes = static
-    pa, wa, ta, ra, za = axes
-    n = release_times.shape[0]
+def _batch_start(model, axes, params, wind, release_times, release, dt):
+    """The batch's initial states (n, n_state) and `dt` in their dtype."""
+    pa, wa, ta, ra, _ = axes
 
     def start(p, w, tr, rel):
         _, y0, _ = _drop_start(model, p, w, tr, rel, dt)
         return y0
 
     y0 = jax.vmap(start, in_axes=(pa, wa, ta, ra))(params, wind, release_times, release)
-    dtype = y0.dtype
-    dt = jnp.asarray(dt, dtype)
+    return y0, jnp.asarray(dt, y0.dtype)
+
+
+def _batch_interval(model, n_inner: int, axes, dt):
+    """One saved interval (`n_inner` masked steps) of every drop of the batch, from step
+    count `k`: `(params, wind, release_times, release, z_ground, k, y, landed, t_land) ->
+    (y, landed, t_land)`."""
+    pa, wa, ta, ra, za = axes
 
     def interval(p, w, tr, rel, zg, k, y, landed, t_land):  # one drop, one saved interval
         f, _, _ = _drop_start(model, p, w, tr, rel, dt)
         return _steps(f, (k, y, landed, t_land), dt, n_inner, zg)[1:]
 
-    interval = jax.vmap(interval, in_axes=(pa, wa, ta, ra, za, None, 0, 0, 0))
+    return jax.vmap(interval, in_axes=(pa, wa, ta, ra, za, None, 0, 0, 0))
+
+
+def _batch_trajectory(model, n_inner: int, n_save: int, axes, params, wind, release_times,
+                      ys, ls, t_land, dt) -> Trajectory:
+    """The `Trajectory` of saved states `ys` (n_save, n, n_state) and landed flags `ls`
+    (n_save, n), save-major as the loops fill them: the diagnostics are evaluated after the
+    loop, all saves at once (1/(4 n_inner) of the work of the steps)."""
+    pa, wa, ta, _, _ = axes
+    dtype = ys.dtype
+    tau = jnp.arange(n_save, dtype=jnp.int32) * n_inner * dt       # = k * dt, as in the scan
+
+    def diagnose(p, w, tr, y_saves, l_saves):  # one drop, all saves
+        return jax.vmap(lambda tau_, y_, l_: _saved(model, p, w, tr, tau_, y_, l_, dtype))(
+            tau, y_saves, l_saves)
+
+    t, y_out, acc, wd, cd, alpha, lnd = jax.vmap(diagnose, in_axes=(pa, wa, ta, 0, 0))(
+        params, wind, release_times, ys.swapaxes(0, 1), ls.swapaxes(0, 1))
+    return Trajectory(t=t, y=y_out, accel=acc, wind=wd, cd=cd, alpha=alpha, landed=lnd,
+                      t_land=t_land)
+
+
+def _until_landed(static, params, wind, release_times, release, z_ground, dt) -> Trajectory:
+    """`_masked_scan`'s result, integrating saved intervals only until all sondes have landed."""
+    model, n_inner, n_save, _, axes = static
+    n = release_times.shape[0]
+    y0, dt = _batch_start(model, axes, params, wind, release_times, release, dt)
+    dtype = y0.dtype
+    interval = _batch_interval(model, n_inner, axes, dt)
 
     def body(c):
         s, y, landed, t_land, ys, ls = c
@@ -199,18 +234,39 @@ def _until_landed(static, params, wind, release_times, release, z_ground, dt) ->
     s_end, y, _, t_land, ys, ls = jax.lax.while_loop(cond, body, init)
     # saves from s_end on (only if all landed early): the frozen state, landed
     after = (jnp.arange(n_save) >= s_end)[:, None]
-    ys = jnp.where(after[..., None], y[None], ys).swapaxes(0, 1)
-    ls = (ls | after).swapaxes(0, 1)
-    tau = jnp.arange(n_save, dtype=jnp.int32) * n_inner * dt       # = k * dt, as in the scan
+    ys = jnp.where(after[..., None], y[None], ys)
+    ls = ls | after
+    return _batch_trajectory(model, n_inner, n_save, axes, params, wind, release_times, ys, ls,
+                             t_land, dt)
 
-    def diagnose(p, w, tr, y_saves, l_saves):  # one drop, all saves (1/(4 n_inner) of the work)
-        return jax.vmap(lambda tau_, y_, l_: _saved(model, p, w, tr, tau_, y_, l_, dtype))(
-            tau, y_saves, l_saves)
 
-    t, y_out, acc, wd, cd, alpha, lnd = jax.vmap(diagnose, in_axes=(pa, wa, ta, 0, 0))(
-        params, wind, release_times, ys, ls)
-    return Trajectory(t=t, y=y_out, accel=acc, wind=wd, cd=cd, alpha=alpha, landed=lnd,
-                      t_land=t_land)
+def _skipping_scan(static, params, wind, release_times, release, z_ground, dt) -> Trajectory:
+    """`_until_landed`'s result as a `lax.scan` over saved intervals whose step is a
+    `lax.cond` that skips the interval once every sonde has landed.
+
+    Differentiable in both modes (a `while_loop` has no reverse mode), and under `jax.jvp` /
+    `jacfwd` the skipped intervals cost no tangent work either: the predicate depends on the
+    primal only, so it stays a real branch when `jacfwd` vmaps over tangent directions (a
+    masked scan spends every step on every landed sonde, in every direction). When an outer
+    `vmap` batches the predicate itself, `cond` becomes a select and this is the masked scan's
+    cost again, no more. `checkpoint` rematerialises each interval in reverse mode."""
+    model, n_inner, n_save, checkpoint, axes = static
+    n = release_times.shape[0]
+    y0, dt = _batch_start(model, axes, params, wind, release_times, release, dt)
+    interval = _batch_interval(model, n_inner, axes, dt)
+
+    def step(c, s):
+        y, landed, t_land = c
+        go = lambda c_: interval(params, wind, release_times, release, z_ground,  # noqa: E731
+                                 s * n_inner, *c_)
+        return jax.lax.cond(jnp.all(landed), lambda c_: c_, go, c), (y, landed)
+
+    if checkpoint:
+        step = jax.checkpoint(step)
+    init = (y0, jnp.zeros((n,), bool), jnp.full((n,), jnp.inf, y0.dtype))
+    (_, _, t_land), (ys, ls) = jax.lax.scan(step, init, jnp.arange(n_save, dtype=jnp.int32))
+    return _batch_trajectory(model, n_inner, n_save, axes, params, wind, release_times, ys, ls,
+                             t_land, dt)
 
 
 _until_landed_jvp = jax.custom_jvp(_until_landed, nondiff_argnums=(0,))
@@ -218,7 +274,7 @@ _until_landed_jvp = jax.custom_jvp(_until_landed, nondiff_argnums=(0,))
 
 @_until_landed_jvp.defjvp
 def _until_landed_rule(static, primals, tangents):
-    return jax.jvp(partial(_masked_scan, static), primals, tangents)
+    return jax.jvp(partial(_skipping_scan, static), primals, tangents)
 
 
 _STATIC = ("model", "n_inner", "n_save", "interp", "checkpoint", "early_exit")
@@ -241,8 +297,9 @@ def simulate_ensemble(model, params, wind, release_times, release: Release, dt, 
       `simulate_drop`). Forward results are identical.
     - `early_exit`: stop integrating once every drop has landed (static, default True); the
       remaining saves hold the frozen state, as with `False` (every step taken, masked).
-      Same results; derivatives (`jax.grad`, `jax.jvp`, `jacfwd`) always go through the
-      masked scan.
+      Same results; derivatives (`jax.grad`, `jax.jvp`, `jacfwd`) go through a
+      differentiable scan with the masked scan's numbers that skips the intervals after all
+      have landed (`_skipping_scan`).
 
     **Returns:** `Trajectory` with a leading (n_drops,) axis.
     """
