@@ -30,6 +30,7 @@ its broadside value). Both schemes are exact at the knots.
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 from importlib import resources
 from pathlib import Path
 
@@ -190,6 +191,10 @@ class Interpolant:
     d2: jax.Array | None
 
 
+# jitted: called eagerly (the config's release speed, the replay's CD at alpha = 0) its dozen
+# small operations were each dispatched and compiled one by one, about 1.5 s at start-up; one
+# compiled program instead. Under an outer jit or vmap it is inlined as before.
+@partial(jax.jit, static_argnames=("interp",))
 def prepare(table: AeroTable, interp: str = "cubic") -> Interpolant:
     """Precompute what `coefficients` needs (once per simulation, under jit)."""
     if interp not in INTERPOLATIONS:

@@ -211,8 +211,15 @@ def gridded_from_dataset(ds, dtype=None) -> GriddedWind:
         d = np.diff(c)
         if c.size < 2 or not np.allclose(d, d[0], rtol=1e-6):
             raise ValueError(f"wind field: coordinate {name} must be regular with >= 2 points")
-    # straight into the internal height-major layout (nz, nt, 3): one copy, no transpose
-    field = np.stack([ds[k].transpose("height", "time").values for k in ("u", "v", "w")], axis=-1)
+    # straight into the internal height-major layout (nz, nt, 3), already in the dtype JAX
+    # will hold (what `jnp.asarray(stacked, dtype)` gives): one copy of the field (a 180 MB
+    # field was copied twice, by np.stack and by the conversion); jnp.asarray then takes it
+    # without converting.
+    names = ("u", "v", "w")
+    like = np.empty((0,), np.result_type(*(ds[k].dtype for k in names)))
+    field = np.empty((z.size, t.size, 3), jnp.asarray(like, dtype=dtype).dtype)
+    for i, k in enumerate(names):
+        field[..., i] = ds[k].transpose("height", "time").values
     arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     return GriddedWind.from_height_major(arr(field), t0=arr(t[0]), dt=arr(t[1] - t[0]),
                                          z0=arr(z[0]), dz=arr(z[1] - z[0]))
