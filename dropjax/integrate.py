@@ -256,7 +256,7 @@ def _skipping_scan(static, params, wind, release_times, release, z_ground, dt) -
     interval = _batch_interval(model, n_inner, axes, dt)
 
     def step(c, s):
-        y, landed, t_land = c
+        y, landed, _ = c
         go = lambda c_: interval(params, wind, release_times, release, z_ground,  # noqa: E731
                                  s * n_inner, *c_)
         return jax.lax.cond(jnp.all(landed), lambda c_: c_, go, c), (y, landed)
