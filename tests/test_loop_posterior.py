@@ -7,7 +7,7 @@ import pytest
 from dropjax.io.synthetic import synthetic_fall
 from dropjax.loop import EffectSettings, build_samples
 from dropjax.loop import posterior as P
-from dropjax.loop.effects import Model, layer_index, predict
+from dropjax.loop.effects import Model, ScatterState, layer_index, predict
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,8 @@ def _model(S):
     m.shared = {"drag_vs_reynolds": np.array([0.05, 0.2]),
                 "drag_scale_by_type": np.array([-0.1] * (len(types) - 1)),
                 "vertical_air_motion": 0.3 * np.sin(np.arange(st.n_layers()))}
-    m.q = np.exp(0.03 * np.cos(np.arange(len(S.sondes))))
+    m.local["sonde_drag_scatter"] = ScatterState(
+        np.exp(0.03 * np.cos(np.arange(len(S.sondes)))))
     return m
 
 
@@ -45,7 +46,7 @@ def test_cell_means_are_the_loops_prediction(batch):
     m = _model(S)
     assert len({i.type_label for i in S.sondes}) == 2
     d = P.posterior_data(m, S, max_eval=10 ** 9)
-    assert d.names == ["drag_vs_reynolds.log_k", "drag_scale_by_type.log_c_" + d.names[1][25:]]
+    assert d.names == ["drag_vs_reynolds.log_c", "drag_scale_by_type.log_c_" + d.names[1][25:]]
     # the loop's own cell means of its prediction, over the same samples
     r = S.meas - predict(m, S)
     direct = d.y_cell - _cell_mean_of_model(d, m, S)

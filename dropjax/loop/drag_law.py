@@ -6,7 +6,7 @@ simulator, the replay and the retrieval (``drag_law=fitted drag_law.file=PATH``)
 
     cd_scale = exp(-(log_c + log_k + log_c_type))
 
-from the loop's ``drag_scale`` (log_c), ``drag_vs_reynolds`` (its own scale log_k and beta)
+from the loop's ``drag_scale`` (log_c), ``drag_vs_reynolds`` (its own scale log_c and beta)
 and ``drag_scale_by_type`` (log_c_type, zero for the reference type). Their covariance is the
 sonde-clustered sandwich of the loop's fit (``fit.shared_covariance``) with the clusters'
 scores taken from the shared-only residual, so a law's uncertainty includes the sondes'
@@ -27,6 +27,7 @@ from .effects import (
     DragVsReynolds,
     Model,
     SondeDragScatter,
+    sonde_factors,
 )
 from .features import FallSamples
 from .fit import shared_covariance
@@ -40,7 +41,7 @@ def _type_law(t: str, ref: str, values: dict, names: list, cov: np.ndarray,
     """The law of sonde type ``t`` and its 2 x 2 covariance of (cd_scale, beta).
     ``group_weights``: ``{parameter name: weight}`` of ``drag_scale_by_group``'s offsets in
     the law of a new flight (their sonde-weighted mean), or None."""
-    logs = {f"{DragScale.name}.log_c": 1.0, f"{DragVsReynolds.name}.log_k": 1.0}
+    logs = {f"{DragScale.name}.log_c": 1.0, f"{DragVsReynolds.name}.log_c": 1.0}
     if t != ref:
         logs[f"{DragScaleByType.name}.log_c_{t}"] = 1.0
     logs.update(group_weights or {})
@@ -97,7 +98,7 @@ def _prediction(model: Model, S: FallSamples, core: dict, groups: dict | None) -
                     "between_sonde_sd_log_cd / 2; add these to the law's covariance for a new "
                     "sonde (and a new flight)")}
     if model.has(SondeDragScatter.name):
-        q = model.q[np.unique(S.sonde)]
+        q = sonde_factors(model)[np.unique(S.sonde)]
         out["between_sonde_sd_log_cd"] = float(2.0 * np.std(np.log(q), ddof=1))
     pc = core.get("predictive_check")
     if pc:
@@ -155,7 +156,7 @@ def loop_drag_law(model: Model, S: FallSamples, core: dict, source: str = "") ->
         extra["groups"] = groups
     extra["prediction"] = _prediction(model, S, core, groups)
     if model.has(SondeDragScatter.name):
-        q = model.q[np.unique(S.sonde)]
+        q = sonde_factors(model)[np.unique(S.sonde)]
         extra["sonde_drag_scatter"] = {
             "q_sd": float(np.std(np.log(q))),
             "note": "fall speed = q_s x the law's; q_s is per sonde (geometric mean 1), not "

@@ -14,15 +14,17 @@ and fold shapes in one loop), and most of it is linear; a jitted JAX objective w
 retraced for every combination. SciPy's bounded ``least_squares`` was several times slower on
 these tall problems (0.16 vs 0.04 s for the Reynolds fit on the 37k real samples).
 
-Every effect-specific step is a method of the effect (``effects.base.Effect``): this module
-never tests an effect's name.
+Every effect-specific step is a method of the effect (``effects.base.Effect`` and its small
+protocols): this module never tests an effect's name. The per-sonde (local) fit and the
+held-out prediction live in :mod:`.local`.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .effects import EFFECTS, Model, fit_noise, predict, predict_parts, sonde_factor
+from .effects import EFFECTS, Model, MultiStart, Projected, fit_noise, predict
 from .features import FallSamples
+from .local import fit_local, local_effects, predict_heldout
 
 __all__ = ["fit_local", "fit_model", "fit_shared", "levenberg_marquardt", "predict_heldout",
            "forward_jacobian", "robust_scale", "shared_covariance"]
@@ -34,7 +36,8 @@ def _objective(model: Model, S: FallSamples):
     setter of their vector, and the least-squares residual (model - measured, then the
     projectors' ridge rows) with the linear parameters projected out for the current values."""
     meas = S.meas
-    projectors = {e.name: e.projector(model, S) for e in model.effect_objects()}
+    projectors = {e.name: e.projector(model, S) if isinstance(e, Projected) else None
+                  for e in model.effect_objects()}
     proj = [p for p in projectors.values() if p is not None]
     nl = [(n, names) for n, names in model.shared_layout() if projectors[n] is None]
 
@@ -131,7 +134,9 @@ def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
     starts = [x0]
     j = 0
     for n, names in nl:
-        for alt in EFFECTS[n].extra_starts(model, x0[j:j + len(names)]):
+        eff = EFFECTS[n]
+        for alt in (eff.extra_starts(model, x0[j:j + len(names)])
+                    if isinstance(eff, MultiStart) else []):
             x = x0.copy()
             x[j:j + len(names)] = alt
             starts.append(np.clip(x, lo + 1e-9, hi - 1e-9))
@@ -214,53 +219,6 @@ def levenberg_marquardt(fun, x0, lo, hi, max_iter: int = 100, rtol: float = 1e-8
     return x, cost
 
 
-# --------------------------------------------------------------------------- local fit
-def _local_effects(model: Model, ready_only: bool = False) -> list:
-    """The model's local effects, factors first (they are solved before additive terms)."""
-    effs = [e for e in model.effect_objects() if e.local
-            and (not ready_only or e.local_ready(model))]
-    return sorted(effs, key=lambda e: e.local_kind != "factor")
-
-
-def fit_local(model: Model, S: FallSamples, fit_mask=None, rounds: int = 2) -> Model:
-    """Per-sonde parameters by linear least squares, shared parameters held; in place.
-
-    **Arguments:**
-
-    - `model`, `S`: the model and the samples.
-    - `fit_mask`: the samples to fit on (default all).
-    - `rounds`: alternations between the local effects when there are several (each solved
-      with the others' current terms subtracted: per-sonde factors first).
-
-    **Returns:** `model`. With all samples, population values are updated at the end (the
-    geometric mean of q_s).
-    """
-    if not model.has_local:
-        return model
-    for e in _local_effects(model):
-        e.ensure_local(model, S)
-    V, add, _ = predict_parts(model, S)
-    meas = S.meas
-    fit_mask = np.ones(S.n, bool) if fit_mask is None else np.asarray(fit_mask, bool)
-    active = _local_effects(model, ready_only=True)
-    terms = {e.name: e.local_term(model, S) for e in active if e.local_kind == "additive"}
-    sondes = np.unique(S.sonde[fit_mask])
-    for _ in range(rounds if len(active) > 1 else 1):
-        for e in active:
-            if e.local_kind == "factor":
-                y = meas - add
-                for term in terms.values():
-                    y = y - term
-                e.fit_local(model, S, V, y, fit_mask, sondes)
-            else:
-                fac = sonde_factor(model, S)
-                y = meas - (V if fac is None else fac * V) - add
-                terms[e.name] = e.fit_local(model, S, V, y, fit_mask, sondes)
-    for e in active:
-        e.finish_local_fit(model, S, fit_mask, sondes)
-    return model
-
-
 def _fit_prepared(m: Model, S: FallSamples, rounds: int) -> None:
     """Backfit the local and the shared parameters of a prepared model to ``S``, in place."""
     if m.has_local:
@@ -298,9 +256,9 @@ def fit_model(model: Model, S: FallSamples, rounds: int = 3, huber_iters: int = 
     residual at the end.
     """
     m = model.copy()
-    for e in m.effect_objects():
+    for e in local_effects(m, in_order=True):
         e.prepare_fit(m, S, lambda mm: fit_model(mm, S, rounds=rounds, huber_iters=huber_iters))
-    for e in _local_effects(m):
+    for e in local_effects(m):
         e.ensure_local(m, S)
     _fit_prepared(m, S, rounds)
     if m.settings.loss == "huber":
@@ -319,31 +277,3 @@ def fit_model(model: Model, S: FallSamples, rounds: int = 3, huber_iters: int = 
     resid = S.meas - predict(m, S)
     m.noise = fit_noise(resid, S, m.noise.get("kind", "ar1"), init=m.noise)
     return m
-
-
-def predict_heldout(model: Model, S: FallSamples, factors: bool = True) -> np.ndarray:
-    """Fall speed predicted for held-out sondes ``S``.
-
-    Shared parameters as fitted. Local ones are never fitted on the samples they predict:
-    each local effect fits itself on other samples of the held-out sonde than it scores
-    (a factor q_s: on the other half of the fall in time; pendulum amplitudes: on the other
-    parity of the interleaved time blocks). With ``factors=False`` (the cross-validation) the
-    per-sonde factors are not fitted at all (1: the shared law), so the shared part is what
-    is scored; the factors' own test is their split-half variance (``Effect.variance_test``).
-    **Returns:** one fall speed per sample (m/s).
-    """
-    V, add, _ = predict_parts(model, S)
-    if not model.has_local:
-        return predict(model, S)
-    fac = None
-    for e in _local_effects(model):
-        if e.local_kind == "factor" and factors:
-            f = e.heldout_factor(model, S, V, add)
-            fac = f if fac is None else fac * f
-    base = V + add if fac is None else fac * V + add
-    for e in _local_effects(model):
-        if e.local_kind == "additive":
-            term = e.heldout_term(model, S, S.meas - base)
-            if term is not None:
-                base = base + term
-    return base

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..output import atomic_write
+from .effects import pendulum_state
 
 __all__ = ["make_figures"]
 
@@ -79,8 +80,9 @@ def make_figures(result, out_dir) -> list[str]:
         ax.loglog(f[1:], p[1:], ls, color=col, lw=lw, label=f"{lab} ({n} sondes)")
     band = result.model.settings.pendulum_band_hz
     ax.axvspan(band[0], band[1], color="y", alpha=0.1, label="pendulum search band")
-    if result.model.pendulum_f:
-        ax.axvline(result.model.pendulum_f, color="tab:green", lw=1, label="pendulum f")
+    f_pend = pendulum_state(result.model).f_hz
+    if f_pend:
+        ax.axvline(f_pend, color="tab:green", lw=1, label="pendulum f")
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("residual PSD (m^2 s^-2 Hz^-1)")
     ax.set_title("fall-speed residual spectra (mean over sondes)", fontsize=10)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .effects import EFFECTS, Model, layer_index, predict_parts
+from .effects import EFFECTS, Model, layer_index, predict_parts, sonde_factors
 from .effects.motion import w_prior_covariance
 from .features import FallSamples
 
@@ -146,7 +146,8 @@ def posterior_data(model: Model, S: FallSamples, max_eval: int = MAX_EVAL) -> Po
         cell_layer=ids % st.n_layers(), cell_sonde=sonde_of_cell, sonde_ids=uniq_sondes,
         sonde_types=[types.get(int(s), "") for s in uniq_sondes],
         has_q=model.has("sonde_drag_scatter"), has_w=model.has("vertical_air_motion"),
-        q_fit=(model.q[uniq_sondes] if model.q is not None else np.ones(uniq_sondes.size)),
+        q_fit=(q[uniq_sondes] if (q := sonde_factors(model)) is not None
+               else np.ones(uniq_sondes.size)),
         w_fit=(np.asarray(w_fit, float) if w_fit is not None else None),
         w_chol=np.linalg.cholesky(K), w_col_u=layer_cnt / max(layer_cnt.sum(), 1.0),
         w_col_sd=st.w_prior_column_mean_sd_ms, n_layers=st.n_layers(),

@@ -120,7 +120,7 @@ def drag_by_height(model, S: FallSamples, bands_km=BANDS_KM) -> list:
     m.effects = [e for e in m.effects if EFFECTS[e].steady]
     V, _, _ = predict_parts(m, S)
     for e in m.effect_objects():
-        f = e.population_factor(m)
+        f = e.population_factor(m) if e.local else None
         if f is not None:
             V = V * f
     rho = S.rho(m.density)

@@ -10,7 +10,7 @@ import numpy as np
 
 from .cv import make_folds
 from .drag_law import loop_drag_law
-from .effects import Model, predict
+from .effects import Model, predict, sonde_factors
 from .features import FallSamples, build_samples
 from .fit import predict_heldout
 from .report import build_report
@@ -183,8 +183,8 @@ def _sampled(model, S, law, core, settings, log):
     draws = posterior.sample_posterior(d, num_warmup=settings.posterior_warmup,
                                        num_samples=settings.posterior_samples,
                                        num_chains=settings.posterior_chains)
-    q_sd = (float(np.std(np.log(model.q[np.unique(S.sonde)]))) if model.q is not None
-            else None)
+    q = sonde_factors(model)
+    q_sd = float(np.std(np.log(q[np.unique(S.sonde)]))) if q is not None else None
     sc = law.model["shared_covariance"]
     table = posterior.compare(d, draws, (sc["names"], np.asarray(sc["cov"], float)),
                               core.get("w_profile"), q_sd)

@@ -7,7 +7,7 @@
 * Per-sonde departures from the shared model (role 'variance': ``sonde_drag_scatter``) are
   never scored by fitting them to part of a held-out sonde, which would give them an edge no
   shared effect can have: their between-sonde variance is tested on the fitting sondes
-  (``Effect.variance_test``: the split-half covariance over sondes, z SE and
+  (``base.VarianceTested``: the split-half covariance over sondes, z SE and
   ``min_rel_gain`` of the residual's mean square), and they are added only in a step where no
   shared mean effect is significant: the shared part first, the scatter around it after.
 * Noise effects (role 'noise') do not change the mean: they are scored by the held-out
@@ -37,7 +37,7 @@ import numpy as np
 from .. import progress
 from .adequacy import residual_scan, verdict
 from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
-from .effects import EFFECTS, Model, predict
+from .effects import EFFECTS, Ablated, Model, VarianceTested, predict
 from .effects.motion import layer_mean_scatter
 from .features import FallSamples
 from .fit import fit_model, predict_heldout, shared_covariance
@@ -70,7 +70,7 @@ def _candidate_entry(name, model, cur: CVResult, cand: CVResult | None, crit, no
     if eff.role == "noise":
         sig = bool(ng > crit.z * nse and ng > 0)
         e["criterion"] = "held-out log-likelihood of the innovations, mean over sondes"
-    elif eff.role == "variance":
+    elif isinstance(eff, VarianceTested):  # role 'variance'
         test = eff.variance_test(model, S)
         e["variance_test"] = test
         z, share = test.get("z"), test.get("explained_share")
@@ -138,7 +138,8 @@ def predict_shared_only(model: Model, S: FallSamples) -> np.ndarray:
     never seen: per-sonde factors at the population value, no pendulum)."""
     m = model.copy()
     for e in model.effect_objects():
-        e.to_new_sonde(m, S)
+        if e.local:
+            e.to_new_sonde(m, S)
     return predict(m, S)
 
 
@@ -395,7 +396,7 @@ def _ablations(current: Model, cur_cv: CVResult, folds, crit, log) -> dict:
     removing the effect from the final model, refitted and cross-validated, against it."""
     out = {}
     for eff in EFFECTS.values():
-        if not eff.has_ablation:
+        if not isinstance(eff, Ablated):
             continue
         res = {}
         for label, edit in eff.ablations(current).items():

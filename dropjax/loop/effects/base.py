@@ -3,23 +3,42 @@
 An effect is one small final class (one module per family: :mod:`.density`, :mod:`.drag`,
 :mod:`.motion`, :mod:`.pendulum`, :mod:`.noise`) that knows all of itself: its shared
 parameters (names, initial values, bounds), when it applies (and what it nests in), its
-contribution to the fall speed, how it is fitted (shared by least squares, projected out when
-linear, or local per sonde) and how it reports its fitted values. The :class:`~.model.Model`
-and the fitting code loop over a model's effects and call these methods; they never test an
-effect's name. Every method has a neutral default (no parameters, no contribution), so a class
-overrides only what its effect does.
+contribution to the fall speed and how it reports its fitted values. The
+:class:`~.model.Model` and the fitting code loop over a model's effects and call these methods;
+they never test an effect's name (the registry ``model.EFFECTS`` maps names to effects for
+selection and configs only).
 
-The fall speed of a model (see :func:`~.model.predict_parts`) is built in stages, each a hook:
-density (``add_to`` switches ``model.density``) -> gravity (``gravity``) -> ``log K``
-(``log_k``) -> the drag law (``drag_law``) -> per-sonde factor (``factor``) -> shared additive
-terms (``additive``) -> local additive terms (``local_term``).
+:class:`Effect` holds what every effect has (with neutral defaults: no parameters, no
+contribution). What only some effects do is a small protocol of its own, implemented by those
+effects and asked for with ``isinstance``:
+
+- :class:`LocalEffect`: per-sonde (local) parameters, fitted in closed form per sonde
+  (``sonde_drag_scatter``'s factor q_s, ``pendulum``'s amplitudes); their values are the
+  effect's own frozen state in ``model.local[name]`` (:class:`LocalState`).
+- :class:`Projected`: shared parameters that enter linearly and are projected out of the
+  nonlinear fit (``vertical_air_motion``'s layer w).
+- :class:`MultiStart`: more starting points of the nonlinear fit (``release_transient``).
+- :class:`Ablated`: an effect of the baseline reported by its ablations (``air_density``).
+- :class:`VarianceTested`: a per-sonde variance scored by its own test (role 'variance').
+
+The fall speed of a model (see :func:`~.fallspeed.predict_parts`) is built in stages, each a
+hook of :class:`Effect`: density (``add_to`` switches ``model.density``) -> gravity
+(``gravity``) -> ``log K`` (``log_k``) -> the drag law (``drag_law``) -> per-sonde factor
+(a factor :class:`LocalEffect`'s ``local_value``) -> shared additive terms (``additive``) ->
+local additive terms (an additive :class:`LocalEffect`'s ``local_value``).
+
+One name for the drag scale: every drag effect's shared parameter is a log factor ``log_c``
+on K = m / (CD A) (``log_c``, ``log_c_<type>``, ``log_c_<group>``); ``dropjax.fall``'s
+``DragLaw.cd_scale`` is ``exp(-sum of them)`` (CD is divided by the factor on K), and
+``fall.fall_speed_from_log_k``'s ``log_scale`` argument is the Reynolds law's own ``log_c``.
 """
 from __future__ import annotations
 
 import abc
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -29,7 +48,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..features import FallSamples
     from .model import Model
 
-__all__ = ["Effect", "EffectSettings", "layer_index", "window_index"]
+__all__ = ["Ablated", "Effect", "EffectSettings", "LocalEffect", "LocalState", "MultiStart",
+           "Projected", "VarianceTested", "layer_index", "window_index"]
 
 
 @dataclass(frozen=True)
@@ -100,12 +120,11 @@ class Effect(abc.ABC):
     Class attributes: ``name`` (the candidate's name in configs and reports), ``role``
     ('density', 'fall_speed', 'residual', 'variance' or 'noise': a noise effect changes the
     likelihood, not the mean, and is scored by it; a variance effect is a per-sonde departure
-    from the shared model, scored by :meth:`variance_test` on the fitting sondes, never by
-    fitting itself to a held-out sonde), ``description``, ``local_kind`` (None, 'factor' for a
-    per-sonde factor on the drag fall speed, 'additive' for a per-sonde additive term: local
-    parameters, fitted per sonde; factors are solved before additive terms) and ``steady``
-    (False for an effect that is not part of a new sonde's steady drag law); ``has_ablation``
-    (True: the report always has ``<name>_ablation``, see :meth:`ablations`)."""
+    from the shared model, scored by its :class:`VarianceTested` test on the fitting sondes,
+    never by fitting itself to a held-out sonde), ``description``, ``local_kind`` (None, or a
+    :class:`LocalEffect`'s 'factor' / 'additive') and ``steady`` (False for an effect that is
+    not part of a new sonde's steady drag law); ``has_ablation`` (True: an :class:`Ablated`
+    effect, the report always has ``<name>_ablation``)."""
 
     name: ClassVar[str]
     role: ClassVar[str]
@@ -120,7 +139,7 @@ class Effect(abc.ABC):
 
     @property
     def local(self) -> bool:
-        """Whether the effect has per-sonde (local) parameters."""
+        """Whether the effect has per-sonde (local) parameters (a :class:`LocalEffect`)."""
         return self.local_kind is not None
 
     # ----------------------------------------------------------------- applicability
@@ -137,6 +156,13 @@ class Effect(abc.ABC):
 
     def add_to(self, model: Model) -> None:
         """Switches the effect sets when it joins ``model`` (density source, noise model)."""
+
+    def implausible(self, model: Model, S: FallSamples) -> str:
+        """Why the effect's fitted values in ``model`` (fitted to ``S``) are not physical
+        under what is known a priori ('' when they are): a model holding such values is not
+        accepted, however well it fits (``vertical_air_motion``: a column-mean w of -1 m/s is a
+        drag error in disguise, not air motion)."""
+        return ""
 
     # ----------------------------------------------------------------- shared parameters
     def shared_names(self, model: Model) -> list[str]:
@@ -174,81 +200,8 @@ class Effect(abc.ABC):
         """Keyword arguments of ``dropjax.fall.fall_speed_from_log_k`` (the drag law)."""
         return {}
 
-    def factor(self, model: Model, S: FallSamples) -> np.ndarray | None:
-        """A per-sample factor on the drag fall speed, or None."""
-        return None
-
     def additive(self, model: Model, S: FallSamples) -> np.ndarray | None:
         """A shared additive term of the fall speed (m/s), or None."""
-        return None
-
-    def local_term(self, model: Model, S: FallSamples) -> np.ndarray | None:
-        """A local (per-sonde) additive term of the fall speed (m/s), or None."""
-        return None
-
-    # ----------------------------------------------------------------- fitting
-    def projector(self, model: Model, S: FallSamples):
-        """For shared parameters that enter linearly: an object with ``clear()`` (parameters
-        to zero) and ``solve(c) -> (c_left, extra_rows)`` (the optimal parameters for the
-        residual ``c`` set in the model; the remaining residual and ridge rows), so that the
-        nonlinear fit runs without them (variable projection). None: fitted with the rest."""
-        return None  # noqa: RET501 (the interface's answer for most effects)
-
-    def extra_starts(self, model: Model, x: np.ndarray) -> list[np.ndarray]:
-        """More starting points of this effect's shared parameters (``x``: the first)."""
-        return []
-
-    def prepare_fit(self, model: Model, S: FallSamples, refit: Callable) -> None:
-        """Before a fit of ``model`` to ``S`` (``refit(m)`` fits another model to ``S``)."""
-
-    def ensure_local(self, model: Model, S: FallSamples) -> None:
-        """Grow the model's local parameter arrays to cover the sondes of ``S``."""
-
-    def local_ready(self, model: Model) -> bool:
-        """Whether the local parameters can be fitted now."""
-        return self.local
-
-    def fit_local(self, model: Model, S: FallSamples, V, y, fit_mask, sondes):
-        """Fit the local parameters on ``fit_mask`` (``sondes``: the sondes there) to ``y``,
-        the measured fall speed minus every other term (a factor effect: the additive terms;
-        an additive one: the factor times ``V`` too), in place; returns the fitted term."""
-        return None  # noqa: RET501 (a factor effect has no term to return)
-
-    def finish_local_fit(self, model: Model, S: FallSamples, fit_mask, sondes) -> None:
-        """After the local backfitting rounds (population values)."""
-
-    def heldout_factor(self, model: Model, S: FallSamples, V, add) -> np.ndarray | None:
-        """A factor effect on held-out sondes: fitted on other samples than it scores."""
-        return None
-
-    def heldout_term(self, model: Model, S: FallSamples, y) -> np.ndarray | None:
-        """An additive local effect on held-out sondes, fitted to ``y`` on other samples than
-        it scores."""
-        return None
-
-    def to_new_sonde(self, model: Model, S: FallSamples) -> None:
-        """Make ``model`` (a copy) predict sondes it has never seen (no local fit)."""
-
-    def population_factor(self, model: Model) -> float | None:
-        """The factor of a sonde never seen (a factor effect), or None."""
-        return None
-
-    def ablations(self, model: Model) -> dict[str, Callable]:
-        """``{label: edit}`` for an effect that is in the baseline: each ``edit(m)`` removes it
-        from a copy of a fitted model in a different way (``has_ablation`` effects)."""
-        return {}
-
-    def implausible(self, model: Model, S: FallSamples) -> str:
-        """Why the effect's fitted values in ``model`` (fitted to ``S``) are not physical
-        under what is known a priori ('' when they are): a model holding such values is not
-        accepted, however well it fits (``vertical_air_motion``: a column-mean w of -1 m/s is a
-        drag error in disguise, not air motion)."""
-        return ""
-
-    def variance_test(self, model: Model, S: FallSamples) -> dict | None:
-        """A 'variance' effect: the test of its between-sonde variance on ``S`` given
-        ``model`` (fitted to ``S`` without it): a dict with ``z`` (the estimate over its
-        standard error) and ``explained_share`` (of the current residual's mean square)."""
         return None
 
     # ----------------------------------------------------------------- report
@@ -261,3 +214,99 @@ class Effect(abc.ABC):
     @abc.abstractmethod
     def params_report(self, model: Model) -> dict:
         """Human-readable fitted parameters of the effect in ``model`` (JSON-ready)."""
+
+
+@dataclass(frozen=True)
+class LocalState:
+    """The base of a :class:`LocalEffect`'s per-sonde values in ``model.local[name]``: a small
+    frozen value (its arrays are copied with the model; a fit replaces the value or writes
+    into arrays of a copy it owns)."""
+
+    def copy(self) -> LocalState:
+        """A copy whose arrays can be changed without touching this one."""
+        return dataclasses.replace(self, **{
+            f.name: np.array(v, float) for f in dataclasses.fields(self)
+            if isinstance(v := getattr(self, f.name), np.ndarray)})
+
+
+@runtime_checkable
+class LocalEffect(Protocol):
+    """Per-sonde (local) parameters, linear given the shared ones and solved per sonde in
+    closed form (``loop.local``: the backfitting with the shared fit, and the held-out
+    prediction). ``local_kind`` 'factor': a factor q_s on the drag fall speed (solved first);
+    'additive': a term added to the fall speed. Implemented by ``sonde_drag_scatter`` and
+    ``pendulum``."""
+
+    name: str
+    local_kind: str
+
+    def prepare_fit(self, model: Model, S: FallSamples, refit: Callable) -> None:
+        """Before a fit of ``model`` to ``S`` (``refit(m)`` fits another model to ``S``)."""
+
+    def ensure_local(self, model: Model, S: FallSamples) -> None:
+        """Grow the model's local values to cover the sondes of ``S``."""
+
+    def local_ready(self, model: Model) -> bool:
+        """Whether the local parameters can be fitted now."""
+
+    def local_value(self, model: Model, S: FallSamples) -> np.ndarray | None:
+        """Per sample: the factor (a 'factor' effect) or the additive term (m/s), or None."""
+
+    def fit_local(self, model: Model, S: FallSamples, V, y, fit_mask, sondes):
+        """Fit the local parameters on ``fit_mask`` (``sondes``: the sondes there) to ``y``,
+        the measured fall speed minus every other term (a factor effect: the additive terms;
+        an additive one: the factor times ``V`` too), in place; returns the fitted term (an
+        additive effect) or None."""
+
+    def finish_local_fit(self, model: Model, S: FallSamples, fit_mask, sondes) -> None:
+        """After the local backfitting rounds (population values)."""
+
+    def heldout_value(self, model: Model, S: FallSamples, V, add, base) -> np.ndarray | None:
+        """The effect on held-out sondes, fitted on other samples of each than it scores (a
+        factor: from the drag fall speed ``V`` and the shared terms ``add``; an additive term:
+        from the residual of ``base``, the prediction so far)."""
+
+    def to_new_sonde(self, model: Model, S: FallSamples) -> None:
+        """Make ``model`` (a copy) predict sondes it has never seen (no local fit)."""
+
+    def population_factor(self, model: Model) -> float | None:
+        """The factor of a sonde never seen (a factor effect), or None."""
+
+
+@runtime_checkable
+class Projected(Protocol):
+    """Shared parameters that enter linearly, projected out of the nonlinear fit."""
+
+    def projector(self, model: Model, S: FallSamples):
+        """An object with ``clear()`` (parameters to zero) and ``solve(c) -> (c_left,
+        extra_rows)`` (the optimal parameters for the residual ``c`` set in the model; the
+        remaining residual and ridge rows), so that the nonlinear fit runs without them
+        (variable projection)."""
+
+
+@runtime_checkable
+class MultiStart(Protocol):
+    """A nonlinear fit that is not convex in a parameter: more starting points."""
+
+    def extra_starts(self, model: Model, x: np.ndarray) -> list[np.ndarray]:
+        """More starting points of this effect's shared parameters (``x``: the first)."""
+
+
+@runtime_checkable
+class Ablated(Protocol):
+    """An effect of the baseline, reported by what removing it costs."""
+
+    def ablations(self, model: Model) -> dict[str, Callable]:
+        """``{label: edit}``: each ``edit(m)`` removes the effect from a copy of a fitted model
+        in a different way."""
+
+
+@runtime_checkable
+class VarianceTested(Protocol):
+    """A 'variance' effect (a per-sonde departure from the shared model), scored by a test of
+    its between-sonde variance on the fitting sondes."""
+
+    def variance_test(self, model: Model, S: FallSamples) -> dict:
+        """The test on ``S`` given ``model`` (fitted to ``S`` without it): a dict with ``z``
+        (the estimate over its standard error) and ``explained_share`` (of the current
+        residual's mean square)."""

@@ -2,11 +2,12 @@
 ``drag_vs_reynolds``, ``vertical_acceleration`` and ``sonde_drag_scatter``.
 
 The drag fall speed is the law of ``dropjax.fall`` in log space (the fitted log-scales add):
-K = m / (CD A) from the file, times exp(log_c) (``drag_scale``) and exp(log_k)
-(``drag_vs_reynolds``' own scale); with ``drag_vs_reynolds`` CD = CD_file exp(-log_k)
+K = m / (CD A) from the file, times exp(log_c) (``drag_scale``, or ``drag_vs_reynolds``'
+own scale when it came first); with ``drag_vs_reynolds`` CD = CD_file exp(-log_c)
 (Re / Re_ref)^beta, Re = rho V d / mu(T) (d = sqrt(4 A / pi), Sutherland's mu), solved in
 closed form V^(2 + beta) = (2 g_eff K / rho) (rho d / (mu Re_ref))^(-beta)
-(``dropjax.fall.fall_speed_from_log_k``; the ``DragLaw`` cd_scale = exp(-(log_c + log_k)),
+(``dropjax.fall.fall_speed_from_log_k``; the ``DragLaw`` cd_scale = exp(-log_c), the sum of
+the drag effects' log factors on K; one name, ``log_c``, see ``base``),
 beta, re_ref); a further log-scale per sonde type beyond the most common one
 (``drag_scale_by_type``: a drag law per type); g_eff = g, or g + z'' with
 ``vertical_acceleration`` (Eq. 19); and a factor q_s per sonde on V around the shared law
@@ -14,17 +15,18 @@ beta, re_ref); a further log-scale per sonde type beyond the most common one
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import final
 
 import numpy as np
 
 from ... import fall
-from .base import Effect
+from .base import Effect, LocalState
 from .fallspeed import predict_parts, sonde_factor
 
-__all__ = ["DragScale", "DragScaleByGroup", "DragScaleByType", "DragVsReynolds", "SondeDragScatter",
-           "VerticalAcceleration", "group_index", "halves", "n_sonde_slots", "split_half_variance",
-           "type_index"]
+__all__ = ["DragScale", "DragScaleByGroup", "DragScaleByType", "DragVsReynolds", "ScatterState",
+           "SondeDragScatter", "VerticalAcceleration", "group_index", "halves", "n_sonde_slots",
+           "sonde_factors", "split_half_variance", "type_index"]
 
 LOG_SCALE_BOUND = 1.5  # |log c|, |log k|, |beta| <= 1.5
 
@@ -70,16 +72,16 @@ class DragScale(Effect):
 
 @final
 class DragVsReynolds(Effect):
-    """CD = CD_file / k (Re / Re_ref)^beta; once ``drag_scale`` is in, only beta (the scale is
-    drag_scale's)."""
+    """CD = CD_file / c (Re / Re_ref)^beta; once ``drag_scale`` is in, only beta (the scale c
+    is drag_scale's)."""
 
     name = "drag_vs_reynolds"
     role = "fall_speed"
-    description = "CD = CD_file / k (Re/Re_ref)^beta, Re = rho V d / mu(T) (Sutherland)"
+    description = "CD = CD_file / c (Re/Re_ref)^beta, Re = rho V d / mu(T) (Sutherland)"
     simpler = "drag_scale"   # beta = 0
 
     def shared_names(self, model) -> list[str]:
-        return ["beta"] if model.has(DragScale.name) else ["log_k", "beta"]
+        return ["beta"] if model.has(DragScale.name) else ["log_c", "beta"]
 
     def bounds(self, model):
         return _symmetric_bounds(len(self.shared_names(model)), LOG_SCALE_BOUND)
@@ -92,9 +94,9 @@ class DragVsReynolds(Effect):
     def params_report(self, model) -> dict:
         out = self.shared_params_report(model)
         out["re_ref"] = model.settings.re_ref
-        if "log_k" in out:
-            out["k"] = float(np.exp(out["log_k"]))
-            out["cd_at_re_ref_for_cd_0p61"] = 0.61 / out["k"]
+        if "log_c" in out:
+            out["c"] = float(np.exp(out["log_c"]))
+            out["cd_at_re_ref_for_cd_0p61"] = 0.61 / out["c"]
         return out
 
 
@@ -267,6 +269,20 @@ def split_half_variance(a0, a1) -> dict:
             "r_halves": r, "n_sondes": int(n)}
 
 
+@dataclass(frozen=True)
+class ScatterState(LocalState):
+    """``sonde_drag_scatter``'s values: the fall-speed factor q_s per sonde index."""
+
+    q: np.ndarray
+
+
+def sonde_factors(model) -> np.ndarray | None:
+    """The per-sonde fall-speed factors q_s of ``sonde_drag_scatter`` held by ``model`` (per
+    sonde index; kept as a warm start while the effect is out of the model), or None."""
+    st = model.local.get(SondeDragScatter.name)
+    return None if st is None else st.q
+
+
 @final
 class SondeDragScatter(Effect):
     """A fall-speed factor q_s per sonde (manufacturing / chute scatter) around the shared
@@ -289,33 +305,43 @@ class SondeDragScatter(Effect):
     def param_counts(self, model, n_windows_per_sonde: float = 1.0):
         return len(self.shared_names(model)), 1.0
 
+    def prepare_fit(self, model, S, refit) -> None:
+        """Nothing to prepare (q_s is linear given the shared law)."""
+
     def ensure_local(self, model, S) -> None:
         n = n_sonde_slots(S)
-        if model.q is None or model.q.size < n:
+        old = sonde_factors(model)
+        if old is None or old.size < n:
             q = np.ones(n)
-            if model.q is not None:
-                q[:model.q.size] = model.q
-            model.q = q
+            if old is not None:
+                q[:old.size] = old
+            model.local[self.name] = ScatterState(q)
 
-    def factor(self, model, S):
-        return None if model.q is None else model.q[S.sonde]
+    def local_ready(self, model) -> bool:
+        return True
+
+    def local_value(self, model, S):
+        q = sonde_factors(model)
+        return None if q is None else q[S.sonde]
 
     def fit_local(self, model, S, V, y, fit_mask, sondes):
         w = fit_mask.astype(float)
-        n_q = model.q.size
+        q = sonde_factors(model)
+        n_q = q.size
         n_s = np.bincount(S.sonde, w, minlength=n_q)
         svv = np.bincount(S.sonde, w * V * V, minlength=n_q)
         svy = np.bincount(S.sonde, w * V * y, minlength=n_q)
         lam = model.settings.scatter_ridge * svv
         ok = n_s >= 5
-        model.q[ok] = (svy[ok] + lam[ok]) / (svv[ok] + lam[ok])
+        q[ok] = (svy[ok] + lam[ok]) / (svv[ok] + lam[ok])
 
     def finish_local_fit(self, model, S, fit_mask, sondes) -> None:
         if fit_mask.all() and sondes.size:
             # geometric mean 1 over the fitting sondes: the shared scale stays shared
-            model.q[sondes] /= float(np.exp(np.mean(np.log(np.maximum(model.q[sondes], 1e-6)))))
+            q = sonde_factors(model)
+            q[sondes] /= float(np.exp(np.mean(np.log(np.maximum(q[sondes], 1e-6)))))
 
-    def heldout_factor(self, model, S, V, add):
+    def heldout_value(self, model, S, V, add, base):
         half = halves(S)
         meas = S.meas
         q = np.ones(S.n)
@@ -358,16 +384,17 @@ class SondeDragScatter(Effect):
         return out
 
     def to_new_sonde(self, model, S) -> None:
-        model.q = np.ones(n_sonde_slots(S))
+        model.local[self.name] = ScatterState(np.ones(n_sonde_slots(S)))
 
     def population_factor(self, model) -> float:
         return 1.0
 
     def params_report(self, model) -> dict:
         out = self.shared_params_report(model)
-        if model.q is None:
+        q = sonde_factors(model)
+        if q is None:
             return out
-        q = model.q[np.isfinite(model.q)]
+        q = q[np.isfinite(q)]
         out.update(q_population=1.0, q_sd=float(np.std(np.log(q))) if q.size else None,
                    q_min=float(np.min(q)), q_max=float(np.max(q)),
                    note="fall speed = q_s V around the shared law (geometric mean of q_s 1 "

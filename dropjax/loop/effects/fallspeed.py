@@ -41,9 +41,10 @@ def predict_parts(model: Model, S: FallSamples):
         a = e.additive(model, S)
         if a is not None:
             add += a
-        lt = e.local_term(model, S)
-        if lt is not None:
-            local += lt
+        if e.local_kind == "additive":
+            lt = e.local_value(model, S)
+            if lt is not None:
+                local += lt
     return V, add, local
 
 
@@ -51,7 +52,7 @@ def sonde_factor(model: Model, S: FallSamples) -> np.ndarray | None:
     """The product of the per-sonde factors on the drag fall speed per sample (None: none)."""
     fac = None
     for e in model.effect_objects():
-        f = e.factor(model, S)
+        f = e.local_value(model, S) if e.local_kind == "factor" else None
         if f is not None:
             fac = f if fac is None else fac * f
     return fac

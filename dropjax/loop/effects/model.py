@@ -43,20 +43,18 @@ EFFECT_NAMES = tuple(EFFECTS)
 
 @dataclass
 class Model:
-    """Baseline plus effects (names, in the order added). ``shared`` maps effect -> parameter
-    array; ``q`` (per sonde index) and ``pend_a``/``pend_b`` (per sonde index and window) are
-    the local parameters of ``sonde_drag_scatter`` and ``pendulum``; ``pendulum_f`` the
-    pendulum frequency (Hz); ``noise`` the residual noise model."""
+    """Baseline plus effects (names, in the order added). ``shared`` maps effect -> its shared
+    parameter array; ``local`` maps a local effect (``base.LocalEffect``) -> its per-sonde
+    values, a frozen ``base.LocalState`` the effect owns (``drag.ScatterState``,
+    ``pendulum.PendulumState``; kept as a warm start when the effect leaves the model);
+    ``noise`` the residual noise model."""
 
     settings: EffectSettings
     base_density: str = "dry"
     density: str = "dry"
     effects: list = field(default_factory=list)
     shared: dict = field(default_factory=dict)
-    q: np.ndarray | None = None
-    pend_a: np.ndarray | None = None
-    pend_b: np.ndarray | None = None
-    pendulum_f: float | None = None
+    local: dict = field(default_factory=dict)
     noise: dict = field(default_factory=lambda: {"kind": "ar1"})
 
     def copy(self) -> Model:
@@ -64,9 +62,7 @@ class Model:
         c = dataclasses.replace(self)
         c.effects = list(self.effects)
         c.shared = {k: np.array(v, float) for k, v in self.shared.items()}
-        for k in ("q", "pend_a", "pend_b"):
-            v = getattr(self, k)
-            setattr(c, k, None if v is None else np.array(v, float))
+        c.local = {k: v.copy() for k, v in self.local.items()}
         c.noise = dict(self.noise)
         return c
 
@@ -106,9 +102,7 @@ class Model:
             m = m.with_effect(n)
             if n in self.shared and m.shared.get(n, np.zeros(0)).shape == self.shared[n].shape:
                 m.shared[n] = np.array(self.shared[n], float)
-        for k in ("q", "pend_a", "pend_b", "pendulum_f"):
-            v = getattr(self, k)
-            setattr(m, k, np.array(v, float) if isinstance(v, np.ndarray) else v)
+        m.local = {k: v.copy() for k, v in self.local.items()}
         m.noise = dict(self.noise)
         return m
 

@@ -8,15 +8,17 @@ of its interleaved time blocks and score the other.
 """
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import final
 
 import numpy as np
 
 from ..spectra import peak_prominence, residual_spectrum
-from .base import Effect, EffectSettings, window_index
-from .drag import n_sonde_slots
+from .base import Effect, EffectSettings, LocalState, window_index
+from .drag import SondeDragScatter, n_sonde_slots
 
-__all__ = ["Pendulum", "pendulum_frequency"]
+__all__ = ["Pendulum", "PendulumState", "pendulum_frequency", "pendulum_state"]
 
 _KEY = 1_000_000  # (sonde, window) -> one integer key: sonde * _KEY + window
 
@@ -98,10 +100,26 @@ def pendulum_frequency(model, S, resid):
     return best_f, {"f_peak_hz": f0, "prominence": prominence, "f_refined_hz": best_f}
 
 
+@dataclass(frozen=True)
+class PendulumState(LocalState):
+    """``pendulum``'s values: the frequency ``f_hz`` (shared, from the residual spectrum) and
+    the amplitudes ``a``, ``b`` of cos and sin per sonde index and window (None before the
+    first local fit)."""
+
+    f_hz: float | None = None
+    a: np.ndarray | None = None
+    b: np.ndarray | None = None
+
+
+def pendulum_state(model) -> PendulumState:
+    """The pendulum's values held by ``model`` (an empty state when it has none)."""
+    return model.local.get(Pendulum.name) or PendulumState()
+
+
 @final
 class Pendulum(Effect):
-    """Periodic sonde motion (see the module docstring). State in the model: ``pendulum_f``
-    (Hz, shared) and ``pend_a``/``pend_b`` (per sonde index and window)."""
+    """Periodic sonde motion (see the module docstring). Its values in the model:
+    :class:`PendulumState` (``model.local['pendulum']``)."""
 
     name = "pendulum"
     role = "residual"
@@ -114,68 +132,84 @@ class Pendulum(Effect):
         return len(self.shared_names(model)) + 1, 2.0 * n_windows_per_sonde
 
     def prepare_fit(self, model, S, refit) -> None:
-        if model.pendulum_f:
+        if pendulum_state(model).f_hz:
             return
         # the frequency from the residual spectrum of the model without the pendulum, which
         # also warm-starts the shared parameters and the per-sonde factors
         base = model.copy()
         base.effects = [e for e in base.effects if e != self.name]
         base = refit(base)
-        model.pendulum_f, _ = pendulum_frequency(base, S, S.meas - base.predict(S))
+        f_hz, _ = pendulum_frequency(base, S, S.meas - base.predict(S))
+        model.local[self.name] = dataclasses.replace(pendulum_state(model), f_hz=f_hz)
         for k in base.shared:
             model.shared[k] = base.shared[k]
-        model.q = base.q
+        scatter = base.local.get(SondeDragScatter.name)
+        if scatter is None:
+            model.local.pop(SondeDragScatter.name, None)
+        else:
+            model.local[SondeDragScatter.name] = scatter
 
     def ensure_local(self, model, S) -> None:
         n_sondes = n_sonde_slots(S)
         nw = max(_n_windows(S, model.settings), 1)
-        if model.pend_a is None or model.pend_a.shape[0] < n_sondes or model.pend_a.shape[1] < nw:
+        st = pendulum_state(model)
+        if st.a is None or st.a.shape[0] < n_sondes or st.a.shape[1] < nw:
             a = np.zeros((n_sondes, nw))
             b = np.zeros((n_sondes, nw))
-            if model.pend_a is not None:
-                r, c = model.pend_a.shape
-                a[:r, :c], b[:r, :c] = model.pend_a, model.pend_b
-            model.pend_a, model.pend_b = a, b
+            if st.a is not None:
+                r, c = st.a.shape
+                a[:r, :c], b[:r, :c] = st.a, st.b
+            model.local[self.name] = dataclasses.replace(st, a=a, b=b)
 
     def local_ready(self, model) -> bool:
-        return bool(model.pendulum_f)
+        return bool(pendulum_state(model).f_hz)
 
-    def local_term(self, model, S):
-        if not model.pendulum_f or model.pend_a is None:
+    def local_value(self, model, S):
+        st = pendulum_state(model)
+        if not st.f_hz or st.a is None:
             return None
-        win = np.clip(window_index(S.t, model.settings), 0, model.pend_a.shape[1] - 1)
-        ph = 2.0 * np.pi * model.pendulum_f * S.t
-        return model.pend_a[S.sonde, win] * np.cos(ph) + model.pend_b[S.sonde, win] * np.sin(ph)
+        win = np.clip(window_index(S.t, model.settings), 0, st.a.shape[1] - 1)
+        ph = 2.0 * np.pi * st.f_hz * S.t
+        return st.a[S.sonde, win] * np.cos(ph) + st.b[S.sonde, win] * np.sin(ph)
 
     def fit_local(self, model, S, V, y, fit_mask, sondes):
-        inv, keys, a, b, c, s_ = _window_coefficients(S, y, model.pendulum_f, model.settings,
-                                                      fit_mask)
+        st = pendulum_state(model)
+        inv, keys, a, b, c, s_ = _window_coefficients(S, y, st.f_hz, model.settings, fit_mask)
         son, wi = keys // _KEY, keys % _KEY
         keep = np.isin(son, sondes)
-        model.pend_a[np.ix_(sondes, np.arange(model.pend_a.shape[1]))] = 0.0
-        model.pend_b[np.ix_(sondes, np.arange(model.pend_b.shape[1]))] = 0.0
-        model.pend_a[son[keep], wi[keep]] = a[keep]
-        model.pend_b[son[keep], wi[keep]] = b[keep]
+        st.a[np.ix_(sondes, np.arange(st.a.shape[1]))] = 0.0
+        st.b[np.ix_(sondes, np.arange(st.b.shape[1]))] = 0.0
+        st.a[son[keep], wi[keep]] = a[keep]
+        st.b[son[keep], wi[keep]] = b[keep]
         return a[inv] * c + b[inv] * s_
 
-    def heldout_term(self, model, S, y):
-        if not model.pendulum_f:
+    def finish_local_fit(self, model, S, fit_mask, sondes) -> None:
+        """No population values (a new sonde's pendulum is not predicted)."""
+
+    def heldout_value(self, model, S, V, add, base):
+        f_hz = pendulum_state(model).f_hz
+        if not f_hz:
             return None
+        y = S.meas - base
         pend = np.zeros(S.n)
         for blk in (0, 1):
-            pend += _window_fit_predict(S, y, model.pendulum_f, model.settings,
-                                        S.block == blk, S.block != blk)
+            pend += _window_fit_predict(S, y, f_hz, model.settings, S.block == blk,
+                                        S.block != blk)
         return pend
 
     def to_new_sonde(self, model, S) -> None:
         model.effects = [e for e in model.effects if e != self.name]
 
+    def population_factor(self, model) -> None:
+        return None
+
     def params_report(self, model) -> dict:
         out = self.shared_params_report(model)
-        out["frequency_hz"] = model.pendulum_f
-        out["period_s"] = (1.0 / model.pendulum_f) if model.pendulum_f else None
-        if model.pend_a is not None:
-            amp = np.hypot(model.pend_a, model.pend_b)
+        st = pendulum_state(model)
+        out["frequency_hz"] = st.f_hz
+        out["period_s"] = (1.0 / st.f_hz) if st.f_hz else None
+        if st.a is not None:
+            amp = np.hypot(st.a, st.b)
             out["mean_amplitude_ms"] = float(np.mean(amp[amp > 0])) if (amp > 0).any() else 0.0
         out["window_s"] = model.settings.pendulum_window_s
         return out
