@@ -31,7 +31,7 @@ from .effects import (
 )
 from .features import FallSamples
 from .fit import shared_covariance
-from .select import predict_shared_only
+from .local import predict_shared_only
 
 __all__ = ["loop_drag_law"]
 

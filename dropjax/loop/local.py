@@ -13,7 +13,7 @@ import numpy as np
 from .effects import LocalEffect, Model, predict, predict_parts, sonde_factor
 from .features import FallSamples
 
-__all__ = ["fit_local", "local_effects", "predict_heldout"]
+__all__ = ["fit_local", "local_effects", "predict_heldout", "predict_shared_only"]
 
 
 def local_effects(model: Model, ready_only: bool = False, in_order: bool = False
@@ -90,3 +90,13 @@ def predict_heldout(model: Model, S: FallSamples, factors: bool = True) -> np.nd
             if term is not None:
                 base = base + term
     return base
+
+
+def predict_shared_only(model: Model, S: FallSamples) -> np.ndarray:
+    """The model without any fit to the sondes it predicts (each local effect as for a sonde
+    never seen: per-sonde factors at the population value, no pendulum)."""
+    m = model.copy()
+    for e in model.effect_objects():
+        if e.local:
+            e.to_new_sonde(m, S)
+    return predict(m, S)

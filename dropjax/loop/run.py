@@ -13,8 +13,9 @@ from .drag_law import loop_drag_law
 from .effects import Model, predict, sonde_factors
 from .features import FallSamples, build_samples
 from .fit import predict_heldout
+from .local import predict_shared_only
 from .report import build_report
-from .select import predict_shared_only, run_loop_on_samples
+from .select import run_loop_on_samples
 from .settings import LoopError, LoopSettings
 from .spectra import residual_spectrum
 
@@ -99,43 +100,12 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
     """
     settings.validate()
     t0 = time.perf_counter()
-    res, S, rejected, ds_fit = _read(data, kind, mixed, sonde_params, settings)
-    warnings = []
-    if kind == "both":
-        warnings.append("kind = 'both': the D and QC files of one sonde count as two sondes "
-                        "(not independent in the cross-validation)")
-    if S.n == 0 or len(S.sondes) < 2:
-        lines = "; ".join(f"{Path(r['path']).name}: {r['code']}" for r in rejected) or "none"
-        raise LoopError(f"data = {data!r}: {len(S.sondes)} usable sonde(s) of "
-                        f"{len(res.sondes) + len(res.rejected)} file(s) (need >= 2); "
-                        f"rejected: {lines}")
-    H, ds_hold, rejected_h = None, [], []
-    if holdout not in (None, "", []):
-        ref = _sonde_type(S) if mixed == "reject" else None
-        _, H, rejected_h, ds_hold = _read(holdout, kind, mixed, sonde_params, settings, ref)
-        if H.n == 0:
-            warnings.append(f"holdout = {holdout!r}: no usable sonde; evaluated by "
-                            "cross-validation instead")
-            H = None
-        else:
-            new_types = sorted(set(H.type_counts()) - set(S.type_counts()))
-            if new_types:
-                warnings.append(f"holdout: sonde type(s) {new_types} not in the fitting data: "
-                                "predicted with the most common fitting type's drag law")
+    S, H, ds_fit, ds_hold, rejected, rejected_h, warnings = _read_batches(
+        data, holdout, kind, mixed, sonde_params, settings)
     t_read = time.perf_counter() - t0
     core, model, baseline, cv = run_loop_on_samples(S, H, settings, log=log)
     eval_S = H if H is not None else S
-    resid = {"before_fit": S.meas - predict(baseline, S), "after_fit": S.meas - predict(model, S),
-             "before_eval": eval_S.meas - predict(baseline, eval_S),
-             "after_eval": ((eval_S.meas - predict_heldout(model, eval_S)) if H is not None
-                            else S.meas - cv.pred),
-             "after_cv": S.meas - cv.pred,
-             "shared_only_eval": eval_S.meas - (predict_shared_only(model, eval_S)
-                                                if H is not None else
-                                                _cv_shared_only(S, cv))}
-    spectra = {key: residual_spectrum(SS, resid[r]) for key, SS, r in (
-        ("fit_before", S, "before_fit"), ("fit_after", S, "after_fit"),
-        ("heldout_before", eval_S, "before_eval"), ("heldout_after", eval_S, "after_eval"))}
+    resid, spectra = _residuals(model, baseline, cv, S, H)
     horiz = {}
     if settings.horizontal:
         from .horizontal import horizontal_residual
@@ -169,6 +139,54 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
                       resid_after_fit=resid["after_fit"], resid_before_eval=resid["before_eval"],
                       resid_after_eval=resid["after_eval"], eval_samples=eval_S, spectra=spectra,
                       drag_law=law)
+
+
+def _read_batches(data, holdout, kind, mixed, sonde_params, settings):
+    """The fitting and the held-out samples: ``(S, H, ds_fit, ds_hold, rejected, rejected_h,
+    warnings)`` (``H`` None without usable held-out sondes); fewer than 2 usable fitting
+    sondes raise :class:`LoopError` naming the rejected files."""
+    res, S, rejected, ds_fit = _read(data, kind, mixed, sonde_params, settings)
+    warnings = []
+    if kind == "both":
+        warnings.append("kind = 'both': the D and QC files of one sonde count as two sondes "
+                        "(not independent in the cross-validation)")
+    if S.n == 0 or len(S.sondes) < 2:
+        lines = "; ".join(f"{Path(r['path']).name}: {r['code']}" for r in rejected) or "none"
+        raise LoopError(f"data = {data!r}: {len(S.sondes)} usable sonde(s) of "
+                        f"{len(res.sondes) + len(res.rejected)} file(s) (need >= 2); "
+                        f"rejected: {lines}")
+    H, ds_hold, rejected_h = None, [], []
+    if holdout not in (None, "", []):
+        ref = _sonde_type(S) if mixed == "reject" else None
+        _, H, rejected_h, ds_hold = _read(holdout, kind, mixed, sonde_params, settings, ref)
+        if H.n == 0:
+            warnings.append(f"holdout = {holdout!r}: no usable sonde; evaluated by "
+                            "cross-validation instead")
+            H = None
+        else:
+            new_types = sorted(set(H.type_counts()) - set(S.type_counts()))
+            if new_types:
+                warnings.append(f"holdout: sonde type(s) {new_types} not in the fitting data: "
+                                "predicted with the most common fitting type's drag law")
+    return S, H, ds_fit, ds_hold, rejected, rejected_h, warnings
+
+
+def _residuals(model, baseline, cv, S, H):
+    """The residuals (measured - model) the report and figures show, before and after, on the
+    fitting and the evaluation sondes, and their spectra: ``(resid, spectra)``."""
+    eval_S = H if H is not None else S
+    resid = {"before_fit": S.meas - predict(baseline, S), "after_fit": S.meas - predict(model, S),
+             "before_eval": eval_S.meas - predict(baseline, eval_S),
+             "after_eval": ((eval_S.meas - predict_heldout(model, eval_S)) if H is not None
+                            else S.meas - cv.pred),
+             "after_cv": S.meas - cv.pred,
+             "shared_only_eval": eval_S.meas - (predict_shared_only(model, eval_S)
+                                                if H is not None else
+                                                _cv_shared_only(S, cv))}
+    spectra = {key: residual_spectrum(SS, resid[r]) for key, SS, r in (
+        ("fit_before", S, "before_fit"), ("fit_after", S, "after_fit"),
+        ("heldout_before", eval_S, "before_eval"), ("heldout_after", eval_S, "after_eval"))}
+    return resid, spectra
 
 
 def _sampled(model, S, law, core, settings, log):

@@ -34,113 +34,31 @@ import time
 
 import numpy as np
 
-from .. import progress
 from .adequacy import residual_scan, verdict
+from .candidates import (
+    PAIR_SEP,
+    choose,
+    cv_implausible,
+    names_of,
+    score_candidates,
+    step_line,
+    z_of,
+)
 from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
-from .effects import EFFECTS, Ablated, Model, VarianceTested, predict
+from .effects import EFFECTS, Ablated, Model, predict
 from .effects.motion import layer_mean_scatter
 from .features import FallSamples
 from .fit import fit_model, predict_heldout, shared_covariance
+from .local import predict_shared_only
 from .predictive import predictive_check
 from .report import drag_by_height, mean_finite, rms_finite, w_profile
 from .settings import LoopError, LoopSettings
 
-__all__ = ["predict_shared_only", "run_loop_on_samples"]
+__all__ = ["run_loop_on_samples"]
 
 
-def _z(g: float, se: float):
-    return g / se if se > 0 and np.isfinite(se) else None
 
 
-def _candidate_entry(name, model, cur: CVResult, cand: CVResult | None, crit, note="",
-                     counts=(1, 1.0), S: FallSamples | None = None) -> dict:
-    """One candidate's line of a step: its parameter counts and criterion values."""
-    eff = EFFECTS[name]
-    n_sh, n_loc = eff.param_counts(model, counts[1])
-    e = {"name": name, "role": eff.role, "n_shared_params": n_sh,
-         "n_local_params_per_sonde": n_loc, "n_params": n_sh + n_loc * counts[0]}
-    if cand is None:
-        e.update(status="not_applicable", note=note)
-        return e
-    g, se = gain(cur, cand, "mse")
-    ng, nse = gain(cur, cand, "nll")
-    e.update(cv_score=score(cand), score_gain=g, score_gain_se=se, z_score=_z(g, se),
-             cv_mse=cand.mse, cv_rms_ms=cand.rms, pooled_mse_gain=cur.mse - cand.mse,
-             cv_nll=cand.mean_nll, nll_gain=ng, nll_gain_se=nse, nll_z=_z(ng, nse))
-    if eff.role == "noise":
-        sig = bool(ng > crit.z * nse and ng > 0)
-        e["criterion"] = "held-out log-likelihood of the innovations, mean over sondes"
-    elif isinstance(eff, VarianceTested):  # role 'variance'
-        test = eff.variance_test(model, S)
-        e["variance_test"] = test
-        z, share = test.get("z"), test.get("explained_share")
-        sig = bool(z is not None and z > crit.z and share is not None
-                   and share > crit.min_rel_gain)
-        e["criterion"] = ("between-sonde variance on the fitting sondes (split halves), z SE "
-                          "and min_rel_gain of the residual's mean square")
-    else:
-        sig = bool(g > crit.z * se and g > crit.min_rel_gain)
-        e["criterion"] = "held-out mean over sondes of log MSE"
-    e["significant"] = sig
-    e["status"] = "significant" if sig else "not_significant"
-    if note:
-        e["note"] = note
-    return e
-
-
-def implausible(model: Model, S: FallSamples) -> str:
-    """Why ``model``'s fitted values are not physical ('' when they are): the first
-    ``Effect.implausible`` reason of its effects."""
-    for e in model.effect_objects():
-        why = e.implausible(model, S)
-        if why:
-            return f"{e.name}: {why}"
-    return ""
-
-
-def cv_implausible(cv: CVResult) -> str:
-    """``implausible`` of a cross-validation's fold fits (each on its training sondes): the
-    reason of the first fold whose fit is not physical, '' when none."""
-    for (train, _, _), m in zip(cv.folds.items, cv.fits):
-        why = implausible(m, train)
-        if why:
-            return why
-    return ""
-
-
-def _choose(entries, cands: dict, crit) -> str | None:
-    """The effect to add (one-SE rule among the significant mean effects, else the variance
-    effect of the largest z, else the best significant noise effect), or None."""
-    mean_sig = [e for e in entries if e.get("significant")
-                and e["role"] not in ("noise", "variance")]
-    if mean_sig:
-        best = max(mean_sig, key=lambda e: e["score_gain"])
-        if not crit.one_se:
-            return best["name"]
-        pool = []
-        for e in mean_sig:
-            # how much better the best is than this candidate, with its paired SE
-            g, se = gain(cands[e["name"]], cands[best["name"]], "mse")
-            if e is best or g <= se:
-                pool.append(e)
-        return min(pool, key=lambda e: (e["n_params"], "pair" in e, -e["score_gain"]))["name"]
-    var_sig = [e for e in entries if e.get("significant") and e["role"] == "variance"]
-    if var_sig:
-        return max(var_sig, key=lambda e: e["variance_test"]["z"])["name"]
-    noise_sig = [e for e in entries if e.get("significant") and e["role"] == "noise"]
-    if noise_sig:
-        return max(noise_sig, key=lambda e: e["nll_gain"])["name"]
-    return None
-
-
-def predict_shared_only(model: Model, S: FallSamples) -> np.ndarray:
-    """The model without any fit to the sondes it predicts (each local effect as for a sonde
-    never seen: per-sonde factors at the population value, no pendulum)."""
-    m = model.copy()
-    for e in model.effect_objects():
-        if e.local:
-            e.to_new_sonde(m, S)
-    return predict(m, S)
 
 
 def eval_rms(model: Model, H: FallSamples | None, shared_only=False) -> float:
@@ -176,86 +94,6 @@ def _setup(S: FallSamples, H: FallSamples | None, settings: LoopSettings):
     return baseline, folds, counts
 
 
-def _candidates(settings, current, cur_cv, folds, counts, step=0):
-    """Cross-validate every candidate added to ``current``: ``(entries, cv by name)``."""
-    crit = settings.criterion
-    entries, cands = [], {}
-    for name in progress.track(settings.candidates, desc=f"loop step {step}", unit="effect"):
-        ok, why = EFFECTS[name].applicable(current)
-        if not ok:
-            entries.append(_candidate_entry(name, current, cur_cv, None, crit, why, counts))
-            continue
-        cv = cross_validate(folds, [f.with_effect(name) for f in cur_cv.fits])
-        cands[name] = cv
-        entry = _candidate_entry(name, current, cur_cv, cv, crit, counts=counts, S=folds.S)
-        why = cv_implausible(cv)
-        if why:
-            entry.update(significant=False, status="implausible", implausible=why)
-        entries.append(entry)
-    if crit.pairs:
-        _pair_candidates(settings, current, cur_cv, folds, counts, entries, cands, step)
-    return entries, cands
-
-
-#: The roles of the effects that are also tried two at a time (``CriterionSettings.pairs``).
-PAIR_ROLES = ("fall_speed",)
-PAIR_SEP = "+"
-
-
-def names_of(chosen: str) -> list[str]:
-    """The effects of a chosen candidate (one name, or a pair ``'a+b'``)."""
-    return chosen.split(PAIR_SEP)
-
-
-def _pair_candidates(settings, current, cur_cv, folds, counts, entries, cands, step):
-    """Two drag effects added at once, for the pairs that apply (each on its own first, the
-    second to the model with the first): their entries (role 'fall_speed', the parameters of
-    both) and CVs, added to ``entries`` and ``cands``."""
-    crit = settings.criterion
-    names = [n for n in settings.candidates if EFFECTS[n].role in PAIR_ROLES
-             and EFFECTS[n].applicable(current)[0]]
-    def n_shared(m, n):
-        return EFFECTS[n].param_counts(m, counts[1])[0]
-
-    pairs = []
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            with_a = current.with_effect(a)
-            if not EFFECTS[b].applicable(with_a)[0]:
-                continue
-            # a pair that one of its effects nests (drag_scale + drag_vs_reynolds is the
-            # Reynolds law with its own scale) is that effect, not a pair
-            n_pair = n_shared(current, a) + n_shared(with_a, b)
-            if n_pair > max(n_shared(current, a), n_shared(current, b)):
-                pairs.append((a, b))
-    for a, b in progress.track(pairs, desc=f"loop step {step} (pairs)", unit="pair"):
-        name = f"{a}{PAIR_SEP}{b}"
-        cv = cross_validate(folds, [f.with_effect(a).with_effect(b) for f in cur_cv.fits])
-        cands[name] = cv
-        g, se = gain(cur_cv, cv, "mse")
-        ng, nse = gain(cur_cv, cv, "nll")
-        both = current.with_effect(a).with_effect(b)
-        n_sh = sum(EFFECTS[n].param_counts(both, counts[1])[0] for n in (a, b))
-        sig = bool(g > crit.z * se and g > crit.min_rel_gain)
-        e = {"name": name, "role": "fall_speed", "pair": [a, b], "n_shared_params": n_sh,
-             "n_local_params_per_sonde": 0.0, "n_params": n_sh, "cv_score": score(cv),
-             "score_gain": g, "score_gain_se": se, "z_score": _z(g, se), "cv_mse": cv.mse,
-             "cv_rms_ms": cv.rms, "criterion": "held-out mean over sondes of log MSE",
-             "cv_nll": cv.mean_nll, "nll_gain": ng, "nll_gain_se": nse,
-             "significant": sig, "status": "significant" if sig else "not_significant"}
-        why = cv_implausible(cv)
-        if why:
-            e.update(significant=False, status="implausible", implausible=why)
-        entries.append(e)
-
-
-def _step_line(step, cur_cv: CVResult, entries) -> str:
-    """The log line of a step: every candidate's gain and status."""
-    parts = []
-    for e in entries:
-        g = e.get("score_gain")
-        parts.append(f"{e['name']} {f'{g:+.4f}' if g is not None else '-'} ({e.get('status')})")
-    return f"step {step}: current CV RMS {cur_cv.rms:.4f} m/s; candidates " + ", ".join(parts)
 
 
 def _step_record(step, chosen, entries, current, new, cur_cv, new_cv, S, crit, heldout,
@@ -292,7 +130,7 @@ def _simpler_test(name: str, simpler: str, cur_cv: CVResult, folds, crit) -> dic
     why = cv_implausible(alt_cv)
     keep = bool(g > crit.z_remove * se and g > crit.min_rel_gain) or bool(why)
     return {"name": name, "replace_by": simpler, "score_gain_of_keeping": g, "se": se,
-            "z": _z(g, se), "earns_its_place": keep, "cv": alt_cv,
+            "z": z_of(g, se), "earns_its_place": keep, "cv": alt_cv,
             **({"without_it_implausible": why} if why else {})}
 
 
@@ -320,7 +158,7 @@ def _backward(current: Model, cur_cv: CVResult, folds, crit, S, just_added: str,
         g, se = gain(alt_cv, cur_cv, "mse")    # > 0: the model with it is better
         why = cv_implausible(alt_cv)           # without it, what is left is not physical
         keep = bool(g > crit.z_remove * se and g > crit.min_rel_gain) or bool(why)
-        tests.append({"name": name, "score_gain_of_keeping": g, "se": se, "z": _z(g, se),
+        tests.append({"name": name, "score_gain_of_keeping": g, "se": se, "z": z_of(g, se),
                       "earns_its_place": keep, "cv": alt_cv,
                       **({"without_it_implausible": why} if why else {})})
     drop = [t for t in tests if not t["earns_its_place"]]
@@ -433,30 +271,46 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
     final model's cross-validation.
     """
     settings.validate()
-    crit = settings.criterion
     if S.n == 0 or len(S.sonde_ids) < 2:
         raise LoopError(f"need at least 2 usable sondes to fit and cross-validate, got "
                         f"{len(S.sonde_ids)}")
     baseline, folds, counts = _setup(S, H, settings)
     t0 = time.perf_counter()
-    cur_cv = cross_validate(folds, [baseline] * len(folds.items))
-    current = fit_model(baseline, S)
-    steps = []
     eval_name = "holdout" if H is not None and H.n else "cross-validation"
 
     def heldout(model, cv: CVResult):
         return eval_rms(model, H) if eval_name == "holdout" else cv.rms
 
+    steps, history, current, cur_cv = _stepwise(baseline, folds, counts, S, settings, heldout,
+                                                eval_name, log)
+    ablation = _ablations(current, cur_cv, folds, settings.criterion, log)
+    core = _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts)
+    core.update(ablation)
+    core["alternatives"] = _alternatives(history, current, cur_cv, folds, settings.criterion,
+                                         S, log)
+    _checks(core, current, cur_cv, S, H, settings, log)
+    core["loop_seconds"] = time.perf_counter() - t0
+    return core, current, baseline, cur_cv
+
+
+def _stepwise(baseline: Model, folds, counts, S: FallSamples, settings: LoopSettings,
+              heldout, eval_name: str, log):
+    """The forward steps, each followed by the backward step, from the baseline until no
+    candidate is significant: ``(steps, history, final model, its CV)``; ``history`` holds the
+    ``(chosen, entries, candidate CVs)`` of every step that added an effect."""
+    crit = settings.criterion
+    cur_cv = cross_validate(folds, [baseline] * len(folds.items))
+    current = fit_model(baseline, S)
+    steps, history = [], []
     removed: set[str] = set()
-    history = []   # (chosen, entries, candidate CVs) of every step that added an effect
     for step in range(1, crit.max_steps + 1):
-        entries, cands = _candidates(settings, current, cur_cv, folds, counts, step)
+        entries, cands = score_candidates(settings, current, cur_cv, folds, counts, step)
         for e in entries:  # a removed effect does not come back (no cycling)
             if e["name"] in removed and e.get("significant"):
                 e.update(significant=False, status="not_applicable",
                          note="removed in a backward step")
-        chosen = _choose(entries, cands, crit)
-        log(_step_line(step, cur_cv, entries))
+        chosen = choose(entries, cands, crit)
+        log(step_line(step, cur_cv, entries))
         if chosen is None:
             steps.append({"step": step, "effect": None, "candidates": entries,
                           "cv_score_current": score(cur_cv), "cv_mse_current": cur_cv.mse,
@@ -484,10 +338,13 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
     else:
         steps.append({"step": crit.max_steps + 1, "effect": None, "candidates": [],
                       "stopped": f"max_steps = {crit.max_steps} reached"})
-    ablation = _ablations(current, cur_cv, folds, crit, log)
-    core = _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts)
-    core.update(ablation)
-    core["alternatives"] = _alternatives(history, current, cur_cv, folds, crit, S, log)
+    return steps, history, current, cur_cv
+
+
+def _checks(core: dict, current: Model, cur_cv: CVResult, S: FallSamples,
+            H: FallSamples | None, settings: LoopSettings, log) -> None:
+    """The final model's checks into ``core``: the held-out predictive check and the verdict
+    (coverage, the residual scan, the alternatives)."""
     core["predictive_check"] = predictive_check(
         current, S, cur_cv, H, predict_shared_only(current, H) if H is not None and H.n
         else None)
@@ -508,8 +365,6 @@ def run_loop_on_samples(S: FallSamples, H: FallSamples | None, settings: LoopSet
                               residual_scan(scan_parts, current.settings.group_by),
                               sampled=settings.posterior_samples > 0)
     log(f"verdict: {core['verdict']['statement']}")
-    core["loop_seconds"] = time.perf_counter() - t0
-    return core, current, baseline, cur_cv
 
 
 def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
