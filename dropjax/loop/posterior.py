@@ -154,20 +154,28 @@ def posterior_data(model: Model, S: FallSamples, max_eval: int = MAX_EVAL) -> Po
         z_layers=0.5 * (st.layer_edges()[:-1] + st.layer_edges()[1:]))
 
 
-def cell_means(d: PosteriorData, theta, beta, log_q, w):
-    """The model's layer-mean fall speed of every cell (JAX): the mean over the cell's samples
-    of q_s V(theta, beta) minus its layer's w."""
-    import jax
-    import jax.numpy as jnp
+def cell_means(d: PosteriorData, theta, beta, log_q, w, xp=None):
+    """The model's layer-mean fall speed of every cell: the mean over the cell's samples of
+    q_s V(theta, beta) minus its layer's w. ``xp``: ``numpy`` (the Laplace approximation) or
+    None for JAX (NUTS)."""
+    if xp is np:
+        def segment_sum(v, seg, n):
+            return np.bincount(seg, v, minlength=n)
+    else:
+        import jax
+        import jax.numpy as xp
 
-    lk = jnp.asarray(d.lk0) + jnp.asarray(d.X) @ theta
-    lv0 = jnp.asarray(d.log_2g_rho) + lk
-    logv = (lv0 - beta * jnp.asarray(d.log_x)) / (2.0 + beta)
-    v = jax.ops.segment_sum(jnp.exp(logv), jnp.asarray(d.cell), num_segments=d.n_cell.size)
+        def segment_sum(v, seg, n):
+            return jax.ops.segment_sum(v, seg, num_segments=n)
+
+    lk = xp.asarray(d.lk0) + xp.asarray(d.X) @ theta
+    lv0 = xp.asarray(d.log_2g_rho) + lk
+    logv = (lv0 - beta * xp.asarray(d.log_x)) / (2.0 + beta)
+    v = segment_sum(xp.exp(logv), xp.asarray(d.cell), d.n_cell.size)
     # the cell's exact mean at the fit, times the change the evaluated samples see
-    v = jnp.asarray(d.v_fit_cell) * v / jnp.asarray(d.v_fit_eval)
-    v = v * jnp.exp(log_q)[jnp.asarray(d.cell_sonde)]
-    return v - w[jnp.asarray(d.cell_layer)]
+    v = xp.asarray(d.v_fit_cell) * v / xp.asarray(d.v_fit_eval)
+    v = v * xp.exp(log_q)[xp.asarray(d.cell_sonde)]
+    return v - w[xp.asarray(d.cell_layer)]
 
 
 def _numpyro_model(d: PosteriorData):
