@@ -78,6 +78,80 @@ def test_an_effect_not_sampled_is_held_and_named(batch):
     assert "vertical_acceleration" in P.posterior_data(m, S).held
 
 
+def test_laplace_normal_equations_are_the_dense_jacobians(batch):
+    """The block-assembled J'J and J'r (no dense cells x sondes Jacobian) equal those of the
+    dense central-difference Jacobian of the cell means in every parameter."""
+    from dropjax.loop import laplace as L
+
+    S = batch
+    m = _model(S)
+    d = P.posterior_data(m, S)
+    x = L._start(d) + 0.01 * np.cos(np.arange(L._start(d).size))
+    JtJ, Jtr, r = L._normal_equations(d, x)
+    h = 1e-6
+    J = np.column_stack([(L._mu(d, x + h * e) - L._mu(d, x - h * e)) / (2 * h)
+                         for e in np.eye(x.size)])
+    assert JtJ == pytest.approx(J.T @ J, rel=1e-6, abs=1e-8)
+    assert Jtr == pytest.approx(J.T @ r, rel=1e-6, abs=1e-8)
+
+
+def test_laplace_of_a_linear_gaussian_model_is_exact():
+    """With w alone (the cells linear in w, Gaussian prior and noise), the Laplace posterior is
+    the exact conjugate posterior: mean (J'J/s^2 + P0)^-1 J'y/s^2, covariance its inverse."""
+    from dropjax.loop import laplace as L
+
+    rng = np.random.default_rng(3)
+    st = EffectSettings(z_top_m=3000.0)
+    n_l, n_s = st.n_layers(), 5
+    from dropjax.loop.effects.motion import w_prior_covariance
+
+    K = w_prior_covariance(st) + 1e-6 * np.eye(n_l)
+    cell_layer = np.tile(np.arange(n_l), n_s)
+    n_c = cell_layer.size
+    d = P.PosteriorData(names=[], theta_fit=np.zeros(0), beta_fit=None, X=np.zeros((n_c, 0)),
+                        lk0=np.zeros(n_c), log_2g_rho=np.zeros(n_c), log_x=np.zeros(n_c),
+                        cell=np.arange(n_c), n_cell=np.ones(n_c), v_fit_cell=np.ones(n_c),
+                        v_fit_eval=np.ones(n_c), y_cell=1.0 + 0.2 * rng.standard_normal(n_c),
+                        cell_layer=cell_layer, cell_sonde=np.repeat(np.arange(n_s), n_l),
+                        sonde_ids=np.arange(n_s), has_q=False, has_w=True, q_fit=np.ones(n_s),
+                        w_fit=np.zeros(n_l), w_chol=np.linalg.cholesky(K),
+                        w_col_u=np.full(n_l, 1.0 / n_l), w_col_sd=0.05, n_layers=n_l)
+    fit = L.laplace(d)
+    s2 = fit["sigma"] ** 2
+    J = np.zeros((n_c, n_l))
+    J[np.arange(n_c), cell_layer] = -1.0
+    P0 = np.linalg.inv(K) + np.outer(d.w_col_u, d.w_col_u) / d.w_col_sd ** 2
+    cov = np.linalg.inv(J.T @ J / s2 + P0)
+    assert fit["converged"]
+    assert fit["cov"] == pytest.approx(cov, rel=1e-8, abs=1e-14)
+    assert fit["x"] == pytest.approx(cov @ J.T @ (d.y_cell - 1.0) / s2, rel=1e-7, abs=1e-10)
+
+
+@pytest.mark.slow
+def test_laplace_agrees_with_nuts_beside_w():
+    """The Reynolds law beside w layers (the scenario the sandwich gets 3x too small): the
+    Laplace SDs of cd_scale, beta and the w layers within 15 % of NUTS's."""
+    pytest.importorskip("numpyro")
+    import tempfile
+
+    from dropjax.loop import CriterionSettings, LoopSettings, run_loop
+    from dropjax.loop import laplace as L
+    from dropjax.loop.scenarios import write_scenario
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fit, hold = write_scenario("reynolds_plus_w", tmp, 1)
+        res = run_loop(str(fit / "*QC.nc"), hold,
+                       LoopSettings(criterion=CriterionSettings(folds=3)), log=lambda *a: None)
+    d = P.posterior_data(res.model, res.fit_samples)
+    nuts = P.sample_posterior(d, num_warmup=300, num_samples=500, num_chains=2)
+    lap = L.laplace_draws(d)
+    for k in ("beta",):
+        assert np.std(lap[k]) == pytest.approx(np.std(nuts[k]), rel=0.15)
+    cd_l, cd_n = (P.type_draws(d, x)["RD41"][0] for x in (lap, nuts))
+    assert np.std(cd_l) == pytest.approx(np.std(cd_n), rel=0.15)
+    assert np.std(lap["w"], axis=0) == pytest.approx(np.std(nuts["w"], axis=0), rel=0.15)
+
+
 @pytest.mark.slow
 def test_nuts_draws_centre_on_the_fit(batch):
     pytest.importorskip("numpyro")
@@ -102,7 +176,7 @@ def test_widen_law_takes_the_larger_sd_and_keeps_the_correlation():
     draws = {"theta": rng.normal(0.0, 0.02, (4000, 1)), "beta": rng.normal(0.2, 0.01, 4000)}
     cov = [[0.01 ** 2, 0.5 * 0.01 * 0.03], [0.5 * 0.01 * 0.03, 0.03 ** 2]]
     law = fall.DragLawFile(laws={"RD41": {"cd_scale": 1.0, "beta": 0.2, "cov": cov}})
-    w = P.widen_law(law, d, draws).laws["RD41"]
+    w = P.widen_law(law, P.type_summary(d, draws)).laws["RD41"]
     c = np.asarray(w["cov"])
     assert np.sqrt(c[0, 0]) == pytest.approx(0.02, rel=0.05)     # widened to the posterior
     assert np.sqrt(c[1, 1]) == pytest.approx(0.03)                # the sandwich was larger

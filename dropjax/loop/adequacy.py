@@ -183,7 +183,8 @@ SCALE_EFFECTS = ("drag_scale", "drag_vs_reynolds", "drag_scale_by_type", "drag_s
 
 def verdict(final_effects, alternatives, coverage, scan, sampled: bool = False) -> dict:
     """The loop's statement about its own answer (see the module docstring). ``sampled``:
-    whether the final model's posterior is sampled (``posterior.samples``)."""
+    whether the stated SEs include the w prior's shrinkage (the final model's posterior
+    sampled, ``posterior.samples``, or its Laplace approximation, the default beside w)."""
     named = list(final_effects)
     flagged = [s for s in scan if s["flagged"]]
     bits = [("named: " + ", ".join(named)) if named else "nothing beyond the file's model"]

@@ -17,7 +17,8 @@ same model (``posterior.posterior_data``: the sondes' layer means,
   Gauss-Newton steps from the loop's fit;
 * the covariance the inverse of the Gauss-Newton Hessian at the mode, J'J / sigma^2 + the
   prior precision (J: the cells' Jacobian, analytic in log q_s and w, central differences in
-  the few drag parameters).
+  the few drag parameters; J'J assembled by blocks, so memory grows with sondes x layers,
+  not cells x sondes).
 
 :func:`laplace_draws` returns Gaussian draws in the layout of NUTS's, so the comparison and
 the widening of ``drag_law.yaml``'s SEs (``posterior.compare``, ``posterior.widen_law``) are
@@ -31,7 +32,7 @@ import scipy.linalg as sla
 
 from .posterior import PosteriorData, cell_means
 
-__all__ = ["TAU_MIN", "laplace", "laplace_draws"]
+__all__ = ["TAU_MIN", "laplace", "laplace_draws", "laplace_summary"]
 
 TAU_MIN = 0.005   # the smallest SD of log q_s the plug-in uses (a prior precision, not 1/0)
 _FD_STEP = 1e-5   # central-difference step of the drag parameters (log-scales, beta)
@@ -51,27 +52,46 @@ def _mu(d, x):
     return cell_means(d, *_split(d, x), xp=np)
 
 
-def _jacobian(d: PosteriorData, x) -> np.ndarray:
-    """The cells' Jacobian ``d mu / d x``: central differences in the drag parameters,
-    analytic in log q_s (the cell's fall-speed part) and w (-1 in the cell's layer)."""
+def _normal_equations(d: PosteriorData, x):
+    """``(J'J, J'r)`` of the cells at ``x`` (r = y - mu), assembled by blocks without the
+    dense Jacobian (a campaign has 10^4-10^5 cells and 10^3 sondes): central differences in
+    the drag parameters; analytic in log q_s (the cell's fall-speed part, in its sonde's
+    column) and w (-1 in its layer's column)."""
     n_drag = len(d.names) + int(d.beta_fit is not None)
     mu = _mu(d, x)
+    r = np.asarray(d.y_cell, float) - mu
     cols = []
     for j in range(n_drag):
         e = np.zeros_like(x)
         e[j] = _FD_STEP
         cols.append((_mu(d, x + e) - _mu(d, x - e)) / (2.0 * _FD_STEP))
-    J = np.column_stack(cols) if cols else np.zeros((mu.size, 0))
+    Jd = np.column_stack(cols) if cols else np.zeros((mu.size, 0))
     _, _, _, w = _split(d, x)
+    a = mu + w[d.cell_layer]          # d mu / d log q_s of the cell's sonde
+    n_s, n_l = d.sonde_ids.size, d.n_layers
+    son, lay = d.cell_sonde, d.cell_layer
+    blocks = [[Jd.T @ Jd]]
+    rhs = [Jd.T @ r]
+
+    def by(idx, v, n):
+        return np.bincount(idx, v, minlength=n)
+
     if d.has_q:
-        Jq = np.zeros((mu.size, d.sonde_ids.size))
-        Jq[np.arange(mu.size), d.cell_sonde] = mu + w[d.cell_layer]
-        J = np.hstack([J, Jq])
+        dq = np.array([by(son, Jd[:, j] * a, n_s) for j in range(n_drag)]).reshape(n_drag, n_s)
+        blocks[0].append(dq)
+        blocks.append([dq.T, np.diag(by(son, a * a, n_s))])
+        rhs.append(by(son, a * r, n_s))
     if d.has_w:
-        Jw = np.zeros((mu.size, d.n_layers))
-        Jw[np.arange(mu.size), d.cell_layer] = -1.0
-        J = np.hstack([J, Jw])
-    return J
+        dw = -np.array([by(lay, Jd[:, j], n_l) for j in range(n_drag)]).reshape(n_drag, n_l)
+        blocks[0].append(dw)
+        if d.has_q:
+            qw = -by(son * n_l + lay, a, n_s * n_l).reshape(n_s, n_l)
+            blocks[1].append(qw)
+            blocks.append([dw.T, qw.T, np.diag(by(lay, np.ones(mu.size), n_l))])
+        else:
+            blocks.append([dw.T, np.diag(by(lay, np.ones(mu.size), n_l))])
+        rhs.append(-by(lay, r, n_l))
+    return np.block(blocks), np.concatenate(rhs), r
 
 
 def _prior_precision(d: PosteriorData, tau: float) -> np.ndarray:
@@ -122,19 +142,15 @@ def laplace(d: PosteriorData, tau: float | None = None, iters: int = 20) -> dict
     converged = False
     it = 0
     for it in range(1, iters + 1):
-        J = _jacobian(d, x)
-        r = y - _mu(d, x)
-        H = J.T @ J / sigma ** 2 + P0
-        g = J.T @ r / sigma ** 2 - P0 @ x
-        step = sla.solve(H, g, assume_a="pos")
+        JtJ, Jtr, _ = _normal_equations(d, x)
+        step = sla.solve(JtJ / sigma ** 2 + P0, Jtr / sigma ** 2 - P0 @ x, assume_a="pos")
         x = x + step
         sigma = float(np.sqrt(np.sum((y - _mu(d, x)) ** 2) / dof))
         if np.max(np.abs(step)) < 1e-9:
             converged = True
             break
-    J = _jacobian(d, x)
-    H = J.T @ J / sigma ** 2 + P0
-    cov = sla.cho_solve(sla.cho_factor(H), np.eye(x.size))
+    JtJ, _, _ = _normal_equations(d, x)
+    cov = sla.cho_solve(sla.cho_factor(JtJ / sigma ** 2 + P0), np.eye(x.size))
     return {"x": x, "cov": cov, "tau": tau, "sigma": sigma, "iterations": it,
             "converged": converged}
 
@@ -162,3 +178,25 @@ def laplace_draws(d: PosteriorData, n: int = 4000, seed: int = 0, fit: dict | No
     out["diagnostics"] = {"method": "laplace", "iterations": fit["iterations"],
                           "converged": fit["converged"], "num_samples": n}
     return out
+
+
+def laplace_summary(model, S) -> dict | None:
+    """The Laplace posterior of a final model that has w layers beside a drag scale (the case
+    the sandwich gets too small; None otherwise), JSON-ready: per sonde type the cd_scale and
+    beta means and SDs (``types``, what ``posterior.widen_law`` takes), the w layers' SDs
+    (``w_sd_ms``, per layer of the grid), the plug-in hyperparameters and the iterations."""
+    from .effects import VerticalAirMotion
+    from .posterior import LINEAR_DRAG, posterior_data, type_summary
+
+    if not (model.has(VerticalAirMotion.name) and any(model.has(n) for n in LINEAR_DRAG)):
+        return None
+    d = posterior_data(model, S)
+    fit = laplace(d)
+    draws = laplace_draws(d, fit=fit)
+    sd = np.sqrt(np.maximum(np.diag(fit["cov"]), 0.0))
+    return {"method": ("Laplace approximation of the hierarchical model (loop/laplace.py): "
+                       "plug-in tau and sigma, Gauss-Newton mode, inverse Hessian"),
+            "types": type_summary(d, draws), "w_sd_ms": sd[-d.n_layers:].tolist(),
+            "w_mean_ms": fit["x"][-d.n_layers:].tolist(), "tau": fit["tau"],
+            "sigma_ms": fit["sigma"], "iterations": fit["iterations"],
+            "converged": fit["converged"], "n_cells": int(d.n_cell.size)}

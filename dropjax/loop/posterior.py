@@ -29,7 +29,7 @@ from .effects.motion import w_prior_covariance
 from .features import FallSamples
 
 __all__ = ["PosteriorData", "compare", "posterior_data", "sample_posterior", "type_draws",
-           "widen_law"]
+           "type_summary", "widen_law"]
 
 MIN_CELL_SAMPLES = 10          # samples of a sonde in a layer for its layer mean
 MAX_EVAL = 6                   # samples of a cell at which the change of its mean fall speed
@@ -323,35 +323,42 @@ def type_draws(d: PosteriorData, draws: dict) -> dict:
     return out
 
 
-def widen_law(law, d: PosteriorData, draws: dict):
+def type_summary(d: PosteriorData, draws: dict) -> dict:
+    """``{sonde type: {"cd_scale_mean", "cd_scale_sd", "beta_mean", "beta_sd"}}`` of the draws
+    (NUTS's or the Laplace approximation's): what :func:`widen_law` and the report need."""
+    out = {}
+    for t, (cd, b) in type_draws(d, draws).items():
+        out[t] = {"cd_scale_mean": float(np.mean(cd)), "cd_scale_sd": float(np.std(cd, ddof=1)),
+                  "beta_mean": float(np.mean(b)),
+                  "beta_sd": float(np.std(b, ddof=1)) if d.beta_fit is not None else 0.0}
+    return out
+
+
+def widen_law(law, post: dict, source: str = "the NUTS posterior"):
     """``law`` (a ``fall.DragLawFile``) with each type's (cd_scale, beta) covariance widened
-    to the posterior SDs where those are larger: C -> D C D, D = diag(max(1, SD_post / SE))
-    (the correlation is the sandwich's; a parameter the sandwich has as 0 takes the
-    posterior's variance). The entry says so (``se_from``)."""
+    to the posterior SDs ``post`` (:func:`type_summary`) where those are larger:
+    C -> D C D, D = diag(max(1, SD_post / SE)) (the correlation is the sandwich's; a parameter
+    the sandwich has as 0 takes the posterior's variance). The entry says so (``se_from``,
+    naming ``source``)."""
     import dataclasses
 
     laws = {}
-    per_type = type_draws(d, draws)
     for t, e in law.laws.items():
         e = dict(e)
-        if t in per_type:
-            cd, b = per_type[t]
-            post = np.array([np.std(cd, ddof=1), np.std(b, ddof=1) if d.beta_fit is not None
-                             else 0.0])
+        if t in post:
+            p = post[t]
+            sd = np.array([p["cd_scale_sd"], p["beta_sd"]])
             cov = np.asarray(e.get("cov") or np.zeros((2, 2)), float).reshape(2, 2)
             se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-            f = np.where(se > 0, np.maximum(1.0, post / np.where(se > 0, se, 1.0)), 1.0)
+            f = np.where(se > 0, np.maximum(1.0, sd / np.where(se > 0, se, 1.0)), 1.0)
             cov = cov * np.outer(f, f)
             for i in range(2):
-                if se[i] == 0 and post[i] > 0:
-                    cov[i, i] = post[i] ** 2
+                if se[i] == 0 and sd[i] > 0:
+                    cov[i, i] = sd[i] ** 2
             e.update(cov=cov.tolist(), se_cd_scale=float(np.sqrt(cov[0, 0])),
                      se_beta=float(np.sqrt(cov[1, 1])),
-                     se_from=("the loop's sonde-clustered sandwich, widened to the NUTS "
-                              "posterior SD where that is larger (factors "
-                              f"{f[0]:.2f}, {f[1]:.2f})"),
-                     posterior={"cd_scale_mean": float(np.mean(cd)),
-                                "cd_scale_sd": float(post[0]),
-                                "beta_mean": float(np.mean(b)), "beta_sd": float(post[1])})
+                     se_from=(f"the loop's sonde-clustered sandwich, widened to {source}'s "
+                              f"SD where that is larger (factors {f[0]:.2f}, {f[1]:.2f})"),
+                     posterior=dict(p))
         laws[t] = e
     return dataclasses.replace(law, laws=laws)

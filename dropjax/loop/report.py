@@ -37,7 +37,7 @@ def mean_finite(x) -> float:
     return float(np.mean(x)) if x.size else float("nan")
 
 
-def w_profile(model, S: FallSamples, law_cov=None) -> dict:
+def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None) -> dict:
     """The retrieved mean vertical air motion on the layer grid: the fitted layer w (when the
     model has ``vertical_air_motion``) minus the final residual's layer mean (w = -(measured -
     model) for a model without w).
@@ -49,14 +49,17 @@ def w_profile(model, S: FallSamples, law_cov=None) -> dict:
     of the model's fall speed) / d(law parameters), J_k C J_k'. That part is one error for the
     whole column (a drag scale shifts every layer together), so ``se_law_ms`` is stated
     apart; a w layer off its truth by 3 ``se_ms`` but 1 ``se_total_ms`` is the law's
-    uncertainty, not the air's."""
+    uncertainty, not the air's. ``laplace_sd``: the layers' posterior SDs of the Laplace
+    approximation (``laplace.laplace_summary``, per layer of the grid; w beside a drag scale),
+    which include the w prior's shrinkage that the sum above leaves out: ``se_total_ms`` is the
+    larger of the two, ``se_laplace_ms`` the Laplace SD."""
     st = model.settings
     r = S.meas - predict(model, S)
     li = layer_index(S.z, st)
     edges = st.layer_edges()
     w_fit = VerticalAirMotion.fitted_w(model)
     law_var = _law_part_of_w(model, S, li, law_cov)
-    z_m, w_ms, se, se_law, se_tot, n_s, n_samp = [], [], [], [], [], [], []
+    z_m, w_ms, se, se_law, se_tot, n_s, n_samp, se_lap = [], [], [], [], [], [], [], []
     for k in range(st.n_layers()):
         sel = li == k
         if sel.sum() < 5:
@@ -71,18 +74,23 @@ def w_profile(model, S: FallSamples, law_cov=None) -> dict:
         sd = float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else None
         se.append(sd)
         se_law.append(float(np.sqrt(law_var[k])))
-        se_tot.append(None if sd is None else float(np.sqrt(sd * sd + law_var[k])))
+        tot = None if sd is None else float(np.sqrt(sd * sd + law_var[k]))
+        lap = None if laplace_sd is None else float(laplace_sd[k])
+        se_lap.append(lap)
+        se_tot.append(tot if lap is None or tot is None else max(tot, lap))
         n_s.append(len(per))
         n_samp.append(int(sel.sum()))
+    extra = {"se_laplace_ms": se_lap} if laplace_sd is not None else {}
     return {"z_m": z_m, "w_ms": w_ms, "se_ms": se, "se_law_ms": se_law, "se_total_ms": se_tot,
-            "n_sondes": n_s, "n_samples": n_samp, "layer_m": st.layer_m,
+            **extra, "n_sondes": n_s, "n_samples": n_samp, "layer_m": st.layer_m,
             "from": ("fitted vertical_air_motion layers minus the final residual's layer mean"
                      if model.has(VerticalAirMotion.name) else
                      "minus the final model's residual layer mean (vertical_air_motion was "
                      "not added: not significant)"),
             "se": ("se_ms: sondes' spread of layer means / sqrt(n), the law held; se_law_ms: "
                    "the drag law's covariance through each layer's mean fall speed (one error "
-                   "for the whole column); se_total_ms: both"),
+                   "for the whole column); se_total_ms: both (or the Laplace posterior SD "
+                   "se_laplace_ms where that is larger)"),
             "sign": "w positive up; measured fall speed = model fall speed - w"}
 
 

@@ -128,6 +128,10 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
                         f"{', '.join(model.effects) or 'none'})")
     if settings.posterior_samples > 0:
         law, report["posterior"] = _sampled(model, S, law, core, settings, log)
+    elif core.get("laplace"):   # w beside a drag scale: SEs with the w prior's shrinkage
+        from .posterior import widen_law
+
+        law = widen_law(law, core["laplace"]["types"], "the Laplace approximation")
         sd = {round(r["z_m"]): r["posterior_sd_ms"] for r in report["posterior"]["w"]}
         if sd:   # the w profile's posterior SD beside its stated SEs, in report and file
             post = [sd.get(round(z)) for z in report["w_profile"]["z_m"]]
@@ -206,7 +210,7 @@ def _sampled(model, S, law, core, settings, log):
     sc = law.model["shared_covariance"]
     table = posterior.compare(d, draws, (sc["names"], np.asarray(sc["cov"], float)),
                               core.get("w_profile"), q_sd)
-    law = posterior.widen_law(law, d, draws)
+    law = posterior.widen_law(law, posterior.type_summary(d, draws))
     table["seconds"] = time.perf_counter() - t0
     dg = table["diagnostics"]
     log(f"posterior: max R-hat {dg['max_r_hat']:.3f}, min ESS {dg['min_ess']:.0f}, "

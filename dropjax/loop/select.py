@@ -49,6 +49,7 @@ from .effects import EFFECTS, Ablated, Model, predict
 from .effects.motion import layer_mean_scatter
 from .features import FallSamples
 from .fit import fit_model, predict_heldout, shared_covariance
+from .laplace import laplace_summary
 from .local import predict_shared_only
 from .predictive import predictive_check
 from .report import drag_by_height, mean_finite, rms_finite, w_profile
@@ -363,7 +364,8 @@ def _checks(core: dict, current: Model, cur_cv: CVResult, S: FallSamples,
     coverage = hold if "z_68" in hold else None
     core["verdict"] = verdict(current.effects, core["alternatives"], coverage,
                               residual_scan(scan_parts, current.settings.group_by),
-                              sampled=settings.posterior_samples > 0)
+                              sampled=settings.posterior_samples > 0
+                              or core.get("laplace") is not None)
     log(f"verdict: {core['verdict']['statement']}")
 
 
@@ -376,6 +378,8 @@ def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
     hold = eval_name == "holdout"
     # the law's sonde-clustered covariance, once: the w profile's law part and drag_law.yaml
     names, cov = shared_covariance(current, S, S.meas - predict_shared_only(current, S))
+    # w beside a drag scale: the Laplace posterior, whose SDs include the w prior's shrinkage
+    lap = laplace_summary(current, S)
     return {
         "steps": steps,
         "effects_added": added,
@@ -396,7 +400,9 @@ def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
                                     else mean_finite(S.meas - predict(baseline, S))),
         "mean_residual_after_ms": (mean_finite(H.meas - predict_heldout(current, H)) if hold
                                    else mean_finite(S.meas - cur_cv.pred)),
-        "w_profile": w_profile(current, S, (names, cov)),
+        "w_profile": w_profile(current, S, (names, cov),
+                               lap["w_sd_ms"] if lap is not None else None),
+        "laplace": lap,
         "shared_covariance": {"names": names, "cov": np.asarray(cov).tolist()},
         "drag_by_height": drag_by_height(current, S),
     }
