@@ -128,15 +128,15 @@ def run_loop(data, holdout=None, settings: LoopSettings = LoopSettings(), *, kin
                         f"{', '.join(model.effects) or 'none'})")
     if settings.posterior_samples > 0:
         law, report["posterior"] = _sampled(model, S, law, core, settings, log)
-    elif core.get("laplace"):   # w beside a drag scale: SEs with the w prior's shrinkage
-        from .posterior import widen_law
-
-        law = widen_law(law, core["laplace"]["types"], "the Laplace approximation")
         sd = {round(r["z_m"]): r["posterior_sd_ms"] for r in report["posterior"]["w"]}
         if sd:   # the w profile's posterior SD beside its stated SEs, in report and file
             post = [sd.get(round(z)) for z in report["w_profile"]["z_m"]]
             report["w_profile"]["se_posterior_ms"] = post
             law.model.setdefault("w_profile", {})["se_posterior_ms"] = post
+    elif core.get("laplace"):   # w beside a drag scale: SEs with the w prior's shrinkage
+        from .posterior import widen_law
+
+        law = widen_law(law, core["laplace"]["types"], "the Laplace approximation")
     report["drag_law"] = law.as_dict()
     return LoopResult(report=report, model=model, baseline=baseline, fit_samples=S,
                       holdout_samples=H, resid_before_fit=resid["before_fit"],
