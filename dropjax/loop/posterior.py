@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .effects import EFFECTS, Model, layer_index, predict_parts
+from .effects import EFFECTS, Model, layer_index, predict_parts, sonde_factors
 from .effects.motion import w_prior_covariance
 from .features import FallSamples
 
 __all__ = ["PosteriorData", "compare", "posterior_data", "sample_posterior", "type_draws",
-           "widen_law"]
+           "type_summary", "widen_law"]
 
 MIN_CELL_SAMPLES = 10          # samples of a sonde in a layer for its layer mean
 MAX_EVAL = 6                   # samples of a cell at which the change of its mean fall speed
@@ -146,27 +146,36 @@ def posterior_data(model: Model, S: FallSamples, max_eval: int = MAX_EVAL) -> Po
         cell_layer=ids % st.n_layers(), cell_sonde=sonde_of_cell, sonde_ids=uniq_sondes,
         sonde_types=[types.get(int(s), "") for s in uniq_sondes],
         has_q=model.has("sonde_drag_scatter"), has_w=model.has("vertical_air_motion"),
-        q_fit=(model.q[uniq_sondes] if model.q is not None else np.ones(uniq_sondes.size)),
+        q_fit=(q[uniq_sondes] if (q := sonde_factors(model)) is not None
+               else np.ones(uniq_sondes.size)),
         w_fit=(np.asarray(w_fit, float) if w_fit is not None else None),
         w_chol=np.linalg.cholesky(K), w_col_u=layer_cnt / max(layer_cnt.sum(), 1.0),
         w_col_sd=st.w_prior_column_mean_sd_ms, n_layers=st.n_layers(),
         z_layers=0.5 * (st.layer_edges()[:-1] + st.layer_edges()[1:]))
 
 
-def cell_means(d: PosteriorData, theta, beta, log_q, w):
-    """The model's layer-mean fall speed of every cell (JAX): the mean over the cell's samples
-    of q_s V(theta, beta) minus its layer's w."""
-    import jax
-    import jax.numpy as jnp
+def cell_means(d: PosteriorData, theta, beta, log_q, w, xp=None):
+    """The model's layer-mean fall speed of every cell: the mean over the cell's samples of
+    q_s V(theta, beta) minus its layer's w. ``xp``: ``numpy`` (the Laplace approximation) or
+    None for JAX (NUTS)."""
+    if xp is np:
+        def segment_sum(v, seg, n):
+            return np.bincount(seg, v, minlength=n)
+    else:
+        import jax
+        import jax.numpy as xp
 
-    lk = jnp.asarray(d.lk0) + jnp.asarray(d.X) @ theta
-    lv0 = jnp.asarray(d.log_2g_rho) + lk
-    logv = (lv0 - beta * jnp.asarray(d.log_x)) / (2.0 + beta)
-    v = jax.ops.segment_sum(jnp.exp(logv), jnp.asarray(d.cell), num_segments=d.n_cell.size)
+        def segment_sum(v, seg, n):
+            return jax.ops.segment_sum(v, seg, num_segments=n)
+
+    lk = xp.asarray(d.lk0) + xp.asarray(d.X) @ theta
+    lv0 = xp.asarray(d.log_2g_rho) + lk
+    logv = (lv0 - beta * xp.asarray(d.log_x)) / (2.0 + beta)
+    v = segment_sum(xp.exp(logv), xp.asarray(d.cell), d.n_cell.size)
     # the cell's exact mean at the fit, times the change the evaluated samples see
-    v = jnp.asarray(d.v_fit_cell) * v / jnp.asarray(d.v_fit_eval)
-    v = v * jnp.exp(log_q)[jnp.asarray(d.cell_sonde)]
-    return v - w[jnp.asarray(d.cell_layer)]
+    v = xp.asarray(d.v_fit_cell) * v / xp.asarray(d.v_fit_eval)
+    v = v * xp.exp(log_q)[xp.asarray(d.cell_sonde)]
+    return v - w[xp.asarray(d.cell_layer)]
 
 
 def _numpyro_model(d: PosteriorData):
@@ -314,35 +323,42 @@ def type_draws(d: PosteriorData, draws: dict) -> dict:
     return out
 
 
-def widen_law(law, d: PosteriorData, draws: dict):
+def type_summary(d: PosteriorData, draws: dict) -> dict:
+    """``{sonde type: {"cd_scale_mean", "cd_scale_sd", "beta_mean", "beta_sd"}}`` of the draws
+    (NUTS's or the Laplace approximation's): what :func:`widen_law` and the report need."""
+    out = {}
+    for t, (cd, b) in type_draws(d, draws).items():
+        out[t] = {"cd_scale_mean": float(np.mean(cd)), "cd_scale_sd": float(np.std(cd, ddof=1)),
+                  "beta_mean": float(np.mean(b)),
+                  "beta_sd": float(np.std(b, ddof=1)) if d.beta_fit is not None else 0.0}
+    return out
+
+
+def widen_law(law, post: dict, source: str = "the NUTS posterior"):
     """``law`` (a ``fall.DragLawFile``) with each type's (cd_scale, beta) covariance widened
-    to the posterior SDs where those are larger: C -> D C D, D = diag(max(1, SD_post / SE))
-    (the correlation is the sandwich's; a parameter the sandwich has as 0 takes the
-    posterior's variance). The entry says so (``se_from``)."""
+    to the posterior SDs ``post`` (:func:`type_summary`) where those are larger:
+    C -> D C D, D = diag(max(1, SD_post / SE)) (the correlation is the sandwich's; a parameter
+    the sandwich has as 0 takes the posterior's variance). The entry says so (``se_from``,
+    naming ``source``)."""
     import dataclasses
 
     laws = {}
-    per_type = type_draws(d, draws)
     for t, e in law.laws.items():
         e = dict(e)
-        if t in per_type:
-            cd, b = per_type[t]
-            post = np.array([np.std(cd, ddof=1), np.std(b, ddof=1) if d.beta_fit is not None
-                             else 0.0])
+        if t in post:
+            p = post[t]
+            sd = np.array([p["cd_scale_sd"], p["beta_sd"]])
             cov = np.asarray(e.get("cov") or np.zeros((2, 2)), float).reshape(2, 2)
             se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-            f = np.where(se > 0, np.maximum(1.0, post / np.where(se > 0, se, 1.0)), 1.0)
+            f = np.where(se > 0, np.maximum(1.0, sd / np.where(se > 0, se, 1.0)), 1.0)
             cov = cov * np.outer(f, f)
             for i in range(2):
-                if se[i] == 0 and post[i] > 0:
-                    cov[i, i] = post[i] ** 2
+                if se[i] == 0 and sd[i] > 0:
+                    cov[i, i] = sd[i] ** 2
             e.update(cov=cov.tolist(), se_cd_scale=float(np.sqrt(cov[0, 0])),
                      se_beta=float(np.sqrt(cov[1, 1])),
-                     se_from=("the loop's sonde-clustered sandwich, widened to the NUTS "
-                              "posterior SD where that is larger (factors "
-                              f"{f[0]:.2f}, {f[1]:.2f})"),
-                     posterior={"cd_scale_mean": float(np.mean(cd)),
-                                "cd_scale_sd": float(post[0]),
-                                "beta_mean": float(np.mean(b)), "beta_sd": float(post[1])})
+                     se_from=(f"the loop's sonde-clustered sandwich, widened to {source}'s "
+                              f"SD where that is larger (factors {f[0]:.2f}, {f[1]:.2f})"),
+                     posterior=dict(p))
         laws[t] = e
     return dataclasses.replace(law, laws=laws)
