@@ -23,7 +23,7 @@ import numpy as np
 __all__ = ["CD_RANGE", "EXIT_NOT_PHYSICAL", "FALL_SPEED_MAX", "HORIZONTAL_WIND_MAX",
            "MASS_RATIO_RANGE", "MEMORY_FRACTION", "RELEASE_SPEED_MAX", "ResultError", "Results",
            "SECONDS_PER_STEP", "SONDE_AREA_RANGE", "SONDE_MASS_RANGE", "STEP_BUDGET",
-           "VERTICAL_WIND_MAX", "check_work", "out_of_range", "sonde_params_errors"]
+           "VERTICAL_WIND_MAX", "available_memory_bytes", "check_work", "out_of_range", "sonde_params_errors"]
 
 #: |vz| of a falling sonde, m/s: the terminal speed of an RD41 at 20 km is ~36 m/s, at the
 #: surface ~11 m/s; 100 m/s is a sonde whose drag law or mass cannot be right.
@@ -58,6 +58,16 @@ STEP_BUDGET = 5.0e8
 SECONDS_PER_STEP = 3.0e-7
 #: Refuse a run whose saved samples alone would take more than this share of the memory.
 MEMORY_FRACTION = 0.5
+
+
+def available_memory_bytes() -> int:
+    """Physical memory of this machine (bytes; 0 where the system does not say)."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 0
 
 
 class ResultError(RuntimeError):
@@ -140,8 +150,6 @@ def check_work(errors: list, what: str, n_tracks: int, n_steps: float, n_save: f
     samples per sonde; `bytes_per_save`: bytes per saved sample of one sonde (XLA keeps the
     vmapped outputs and about as much again while integrating: counted twice here).
     """
-    from .simconfig import available_memory_bytes
-
     steps = float(n_tracks) * float(n_steps)
     if not math.isfinite(steps) or steps > STEP_BUDGET:
         errors.append(f"{what}: {n_tracks} sonde(s) x {float(n_steps):.3g} RK4 steps = "

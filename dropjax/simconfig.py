@@ -28,6 +28,7 @@ from . import air as air_mod
 from . import atmosphere as atm
 from . import constants as C
 from . import fall, models, sanity
+from .sanity import MEMORY_FRACTION, available_memory_bytes
 from . import environment as env
 from . import wind as wind_mod
 from .integrate import Release
@@ -228,20 +229,6 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
                                       alpha0=arr(a0)),
                       dt=arr(dt), n_inner=n_inner, n_save=n_save, interp=interp, dtype=dtype,
                       meta=meta)
-
-
-#: Refuse an ensemble whose outputs alone would take more than this share of the memory.
-MEMORY_FRACTION = 0.5
-
-
-def available_memory_bytes() -> int:
-    """Physical memory of this machine (bytes; 0 where the system does not say)."""
-    import os
-
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return 0
 
 
 def check_memory(ck: Checker, n_drops: int, n_save: int, n_state: int, itemsize: int) -> None:

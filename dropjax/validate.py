@@ -26,10 +26,10 @@ __all__ = [
     "lookup",
     "output_name_error",
     "plain",
-    "preflight_or_exit",
     "preflight_output",
     "probe_grid",
     "run_dir_taken",
+    "unwritable_parent",
 ]
 
 try:
@@ -210,7 +210,7 @@ def preflight_output(argv: list[str]) -> str | None:
     cands = [a.split("=", 1) for a in argv if a.startswith(("hydra.run.dir=", "hydra.sweep.dir="))]
     targets = [(k, Path(v)) for k, v in cands] or [("output directory", Path.cwd() / "outputs")]
     for key, path in targets:
-        bad = _unwritable_parent(path)
+        bad = unwritable_parent(path)
         if bad is None:
             continue
         p, why = bad
@@ -221,7 +221,7 @@ def preflight_output(argv: list[str]) -> str | None:
     return None
 
 
-def _unwritable_parent(path: Path) -> tuple[Path, str] | None:
+def unwritable_parent(path: Path) -> tuple[Path, str] | None:
     """The deepest existing parent of the folder `path` (relative: to the working folder)
     and why no file can be created there ('not_dir', 'not_writable' or the OS's reason, which
     also refuses /proc and /sys), or None when one can."""
@@ -286,21 +286,6 @@ def hydra_error_line(err, overrides=()) -> str:
     return " ".join(ln.strip() for ln in text.splitlines() if ln.strip())
 
 
-def preflight_or_exit(app: str) -> None:
-    """`preflight_output` and `composition_error` of the command line, and the compiled-program
-    cache turned on (`apps.shell.use_compile_cache`); on a problem, one line and exit status 2."""
-    import sys
-
-    from dropjax.apps.shell import use_compile_cache
-
-    argv = sys.argv[1:]
-    err = (preflight_output(argv) or composition_error(app.removeprefix("dropjax-"), argv)
-           or use_compile_cache())
-    if err:
-        print(f"{app}: {err}", file=sys.stderr)
-        sys.exit(2)
-
-
 def cache_dir_error(setting=None) -> str | None:
     """Why the wind-field cache folder (`setting`, else `$DROPJAX_CACHE_DIR`, else the
     default) cannot hold the field, or None: the folder, or its deepest existing parent, must
@@ -316,7 +301,7 @@ def cache_dir_error(setting=None) -> str | None:
         key, path = "DROPJAX_CACHE_DIR", Path(os.environ["DROPJAX_CACHE_DIR"]).expanduser()
     else:
         key, path = "the field cache (~/.cache/dropjax)", default_cache_dir()
-    bad = _unwritable_parent(path)
+    bad = unwritable_parent(path)
     if bad is None:
         return None
     p, why = bad

@@ -29,6 +29,8 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from dropjax.apps.shell import entry, output_dir, quiet_jax, run_app, use_precision
+
 log = logging.getLogger("dropjax.calibrate")
 
 EXIT_BAD_INPUT = 2
@@ -51,18 +53,16 @@ def run(cfg, out_dir: Path) -> dict:
     **Returns:** the summary written to the JSON file. Raises `ConfigError` /
     `CalibrationError` (bad input) or `Diverged` (after writing the JSON).
     """
-    logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
-    import jax
-
     from dropjax.simconfig import check_writable
+
+    quiet_jax()
 
     c = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
     out_dir = Path(out_dir)
     names = [v for v in (c.get("output") or {}).values() if isinstance(v, str)]
     names += ["calibration.json"] * ("json" not in c.get("output", {}))
     check_writable(out_dir, names, claim=True)
-    if c["sim"].get("integrator", {}).get("precision", "float64") == "float64":
-        jax.config.update("jax_enable_x64", True)
+    use_precision(c["sim"].get("integrator", {}).get("precision", "float64"))
     tasks = {"mass_ratio": run_mass_ratio, "drag_law": run_drag_law,
              "sensitivity": run_sensitivity}
     return tasks.get(c["target"].get("kind"), run_fit)(c, out_dir)
@@ -368,13 +368,10 @@ def check_settings(cfg) -> None:
     """Every setting checked, nothing fitted or written: the check `validate.ValidateFirst`
     runs before Hydra creates the run folder (`ConfigError` / `CalibrationError` naming each
     bad setting). The observations themselves (a file's contents) are checked by the run."""
-    import jax
-
     from dropjax.calibrate import experiment
 
     c = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
-    if (c.get("sim") or {}).get("integrator", {}).get("precision", "float64") == "float64":
-        jax.config.update("jax_enable_x64", True)
+    use_precision((c.get("sim") or {}).get("integrator", {}).get("precision", "float64"))
     kind = (c.get("target") or {}).get("kind")
     if kind == "mass_ratio":
         _mass_ratio_settings(c)
@@ -389,12 +386,9 @@ def check_settings(cfg) -> None:
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="calibrate")
 def _main(cfg: DictConfig) -> float | None:
     """Run, and exit 2 on bad input, 3 on divergence."""
-    from hydra.core.hydra_config import HydraConfig
-
-    from dropjax.apps.shell import run_app
     from dropjax.calibrate import CalibrationError
 
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    out_dir = output_dir()
     # ValueError: ConfigError and ObservationError too (bad input); Diverged: the JSON is written
     summary = run_app("dropjax-calibrate", lambda: run(cfg, out_dir), out_dir,
                       {Diverged: EXIT_DIVERGED, CalibrationError: EXIT_BAD_INPUT,
@@ -404,10 +398,7 @@ def _main(cfg: DictConfig) -> float | None:
 
 def main() -> None:
     """Console-script entry point."""
-    from dropjax.validate import preflight_or_exit
-
-    preflight_or_exit("dropjax-calibrate")
-    _main()
+    entry("dropjax-calibrate", _main)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from dropjax.apps.shell import entry, output_dir, run_app
+
 log = logging.getLogger("dropjax.loop")
 
 KINDS = ("qc", "avaps_d", "both")
@@ -202,11 +204,8 @@ def _check_results(result) -> None:
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="loop")
 def _main(cfg: DictConfig) -> None:
-    from hydra.core.hydra_config import HydraConfig
 
-    from dropjax.apps.shell import run_app
-
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    out_dir = output_dir()
     report = run_app("dropjax-loop", lambda: run(cfg, out_dir), out_dir)
     n_rej = len(report["data"]["fit"]["rejected"])
     log.info("effects added: %s", ", ".join(report["effects_added"]) or "none")
@@ -232,10 +231,7 @@ def _main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """Console-script entry point."""
-    from dropjax.validate import preflight_or_exit
-
-    preflight_or_exit("dropjax-loop")
-    _main()
+    entry("dropjax-loop", _main)
 
 
 if __name__ == "__main__":

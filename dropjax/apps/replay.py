@@ -17,6 +17,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from dropjax.apps.shell import entry, output_dir, run_app, use_precision
+
 log = logging.getLogger("dropjax.replay")
 #: integrator.time_margin above this is refused before any work (issue 26: 1e6 tried to
 #: allocate 86 GB)
@@ -102,10 +104,7 @@ def settings(cfg) -> dict:
     sp = OmegaConf.to_container(cfg.sonde_params) if cfg.get("sonde_params") else None
     ck.errors += sanity.sonde_params_errors(sp)
     ck.fail_if_any()
-    if prec == "float64":
-        import jax
-
-        jax.config.update("jax_enable_x64", True)
+    use_precision(prec)
     del ConfigError
     return {"fall": fs, "law": law, "model": model, "dt": dt, "save_dt": save_dt,
             "margin": margin, "dtype": prec, "sonde_params": sp}
@@ -264,21 +263,15 @@ def _check_results(result: dict, cfg) -> None:
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="replay")
 def _main(cfg: DictConfig) -> float:
-    from hydra.core.hydra_config import HydraConfig
 
-    from dropjax.apps.shell import run_app
-
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    out_dir = output_dir()
     rep = run_app("dropjax-replay", lambda: run(cfg, out_dir), out_dir)
     return float(rep["summary"]["vz_rms_ms"])
 
 
 def main() -> None:
     """Console-script entry point."""
-    from dropjax.validate import preflight_or_exit
-
-    preflight_or_exit("dropjax-replay")
-    _main()
+    entry("dropjax-replay", _main)
 
 
 if __name__ == "__main__":

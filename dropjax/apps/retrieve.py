@@ -21,6 +21,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from dropjax.apps.shell import entry, output_dir, run_app, use_precision
+
 log = logging.getLogger("dropjax.retrieve")
 
 
@@ -230,9 +232,7 @@ def _sonde_checks(r: dict, m: str, ft: float | None) -> dict:
 
 def run(cfg: DictConfig, out_dir: Path) -> dict:
     """Validate, read, retrieve every sonde, check, write. Returns the report."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
+    use_precision("float64")
     import numpy as np
 
     from dropjax import io
@@ -386,20 +386,14 @@ def _fmt(x, f=".2f"):
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="retrieve")
 def _main(cfg: DictConfig) -> None:
-    from hydra.core.hydra_config import HydraConfig
 
-    from dropjax.apps.shell import run_app
-
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    out_dir = output_dir()
     run_app("dropjax-retrieve", lambda: run(cfg, out_dir), out_dir)
 
 
 def main() -> None:
     """Console-script entry point."""
-    from dropjax.validate import preflight_or_exit
-
-    preflight_or_exit("dropjax-retrieve")
-    _main()
+    entry("dropjax-retrieve", _main)
 
 
 if __name__ == "__main__":

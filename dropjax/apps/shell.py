@@ -13,8 +13,13 @@ never one that looks like a success. It is written only into a folder this proce
 there.
 
 Every app also keeps JAX's compiled programs on disk (`use_compile_cache`, called by the
-entry-point preflight `validate.preflight_or_exit` before anything compiles): a second run
-with the same shapes loads its programs instead of compiling them again.
+entry-point preflight `preflight_or_exit` before anything compiles): a second run with the
+same shapes loads its programs instead of compiling them again.
+
+Each app is its settings (its `check_settings`, which `validate.ValidateFirst` runs before
+Hydra writes anything), its `run(cfg, out_dir)` and two lines here: `entry(app, hydra_main)`
+as its console script and `run_app(app, work, out_dir)` inside Hydra's main. Precision is
+set here only (`use_precision`): the library never switches `jax_enable_x64` itself.
 """
 from __future__ import annotations
 
@@ -24,7 +29,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 __all__ = ["COMPILE_CACHE_ENV", "EXIT_BAD_INPUT", "EXIT_INTERNAL", "FAILED", "compile_cache_dir",
-           "run_app", "use_compile_cache"]
+           "entry", "output_dir", "preflight_or_exit", "quiet_jax", "run_app", "use_compile_cache",
+           "use_precision"]
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERNAL = 1
@@ -73,12 +79,12 @@ def use_compile_cache() -> str | None:
     import os
     import sys
 
-    from dropjax.validate import _unwritable_parent
+    from dropjax.validate import unwritable_parent
 
     path, chosen = compile_cache_dir()
     if path is None:
         return None
-    bad = _unwritable_parent(path)
+    bad = unwritable_parent(path)
     if bad is None and path.exists() and not os.access(path, os.W_OK | os.X_OK):
         bad = path, "not_writable"
     if bad is not None:
@@ -103,6 +109,49 @@ def use_compile_cache() -> str | None:
     for k, v in settings.items():  # before jax's import: its defaults, also in child processes
         os.environ[k.upper()] = str(v)
     return None
+
+
+def use_precision(precision: str = "float64") -> None:
+    """Switch on `jax_enable_x64` for a float64 run (the one place an app does so; a float32
+    run leaves JAX's default alone). Call before the settings are built: a float64 array made
+    before the switch is float32."""
+    if precision == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+
+
+def quiet_jax() -> None:
+    """No "no TPU/GPU found" line from JAX's backend search on the terminal."""
+    logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
+
+
+def preflight_or_exit(app: str) -> None:
+    """`validate.preflight_output` and `validate.composition_error` of the command line, and
+    the compiled-program cache turned on (`use_compile_cache`); on a problem, one line and exit
+    status 2."""
+    from dropjax.validate import composition_error, preflight_output
+
+    argv = sys.argv[1:]
+    err = (preflight_output(argv) or composition_error(app.removeprefix("dropjax-"), argv)
+           or use_compile_cache())
+    if err:
+        print(f"{app}: {err}", file=sys.stderr)
+        sys.exit(EXIT_BAD_INPUT)
+
+
+def entry(app: str, hydra_main: Callable) -> None:
+    """An app's console script: the preflight (one line and exit 2 on a bad command line or
+    output folder), then its `@hydra.main` function."""
+    preflight_or_exit(app)
+    hydra_main()
+
+
+def output_dir() -> Path:
+    """The Hydra run folder of the running job."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return Path(HydraConfig.get().runtime.output_dir)
 
 
 def _ours(out_dir: Path) -> bool:

@@ -23,6 +23,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from dropjax.apps.shell import entry, output_dir, quiet_jax, run_app, use_precision
+
 log = logging.getLogger("dropjax.simulate")
 #: More height bins than this are refused before any work (each costs a column of every
 #: per-sonde profile); 600 m at the ~5 m between 2 Hz samples needs ~120.
@@ -135,11 +137,8 @@ def _phys(sim, traj=None):
 
 def run(cfg: DictConfig, out_dir: Path) -> dict:
     """Validate everything, then field -> ensemble -> retrievals -> scores -> files."""
-    logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)  # no "no TPU" noise
-    import jax
-
-    if cfg.integrator.precision == "float64":
-        jax.config.update("jax_enable_x64", True)
+    quiet_jax()
+    use_precision(cfg.integrator.precision)
     from dropjax import progress
     from dropjax.simconfig import check_writable
 
@@ -265,14 +264,11 @@ def check_settings(cfg):
 
     **Returns:** the `FieldConfig` of a turbulent-field run, or None.
     """
-    logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
-    import jax
-
     from dropjax.simconfig import ConfigError, build_simulation
     from dropjax.validate import probe_grid
 
-    if cfg.integrator.precision == "float64":
-        jax.config.update("jax_enable_x64", True)
+    quiet_jax()
+    use_precision(cfg.integrator.precision)
     from dropjax.validate import output_name_error
 
     bad_name = output_name_error("output.trajectories", cfg.output.trajectories)
@@ -417,11 +413,8 @@ def _figures(out_dir, bins, prof, r, model):
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="simulate")
 def _main(cfg: DictConfig) -> float:
-    from hydra.core.hydra_config import HydraConfig
 
-    from dropjax.apps.shell import run_app
-
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    out_dir = output_dir()
     summary = run_app("dropjax-simulate", lambda: run(cfg, out_dir), out_dir)
     return float(summary.get("mean_rmse_ms", {}).get(cfg.retrieval.method, summary["timing_s"]
                                                       .get("integrate_s", 0.0)))
@@ -429,10 +422,7 @@ def _main(cfg: DictConfig) -> float:
 
 def main() -> None:
     """Console-script entry point."""
-    from dropjax.validate import preflight_or_exit
-
-    preflight_or_exit("dropjax-simulate")
-    _main()
+    entry("dropjax-simulate", _main)
 
 
 if __name__ == "__main__":
