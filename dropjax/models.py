@@ -7,7 +7,11 @@ config before jit (`get_model`). It defines
 - `init(params, wind, t, z, vz_offset, alpha0) -> y0`;
 - `rhs(t, y, params, wind) -> dy/dt`;
 - `diagnostics(t, y, params, wind) -> dict` of derived outputs (alpha, the
-  effective CD, the acceleration, the wind at the sonde).
+  effective CD, the acceleration, the wind at the sonde);
+- what callers would otherwise derive from the name: `n_state`, `pitches` (flies an
+  attitude: the CD(alpha), CL, CT tables and the inertia matter), `counterpart` (the other
+  model, for `compare_models`), `reference_cd` (its CD at zero angle of attack) and
+  `pitch_frequency` (the rate RK4's step must resolve, None without a pitch).
 
 Physical values live in `SondeParams`, a pytree of arrays, so that changing a
 value never recompiles and can be differentiated. The air (`dropjax.air`: constant,
@@ -47,6 +51,8 @@ the double-where trick so values and gradients stay finite.
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -113,6 +119,22 @@ class PointModel:
 
     name: str = "point"
     state_names: tuple = ("x", "y", "z", "vx", "vy", "vz")
+    #: no attitude: one constant CD, no CD(alpha) table, no inertia
+    pitches: ClassVar[bool] = False
+    #: the model `compare_models` flies beside this one
+    counterpart: ClassVar[str] = "alternative"
+
+    @property
+    def n_state(self) -> int:
+        return len(self.state_names)
+
+    def reference_cd(self, cd, table, interp) -> float:
+        """The CD the model flies at zero angle of attack: the constant `cd`."""
+        return float(cd)
+
+    def pitch_frequency(self, table, rho, area, half_length, speed, inertia):
+        """None: no pitch to resolve."""
+        return None
 
     def init(self, params, wind, t, z, vz_offset, alpha0):
         vel = wind(t, z) + jnp.stack([0.0 * z, 0.0 * z, vz_offset + 0.0 * z])
@@ -196,6 +218,28 @@ class AlternativeModel:
 
     name: str = "alternative"
     state_names: tuple = ("x", "y", "z", "vx", "vy", "vz", "theta", "omega")
+    #: pitch theta and rate omega: the CD(alpha), CL, CT tables and the inertia matter
+    pitches: ClassVar[bool] = True
+    #: the model `compare_models` flies beside this one
+    counterpart: ClassVar[str] = "point"
+
+    @property
+    def n_state(self) -> int:
+        return len(self.state_names)
+
+    def reference_cd(self, cd, table, interp) -> float:
+        """The table's CD at alpha = 0 (outside jit; `cd`, the point model's, is not flown)."""
+        return float(aero_mod.coefficients(aero_mod.prepare(table, interp),
+                                           jnp.asarray(0.0, table.alpha.dtype))[0])
+
+    def pitch_frequency(self, table, rho, area, half_length, speed, inertia) -> float:
+        """sqrt(q A l V^2 max|dCT/dalpha| / I), 1/s: the fastest pitch oscillation of the
+        table at `speed` (outside jit, NumPy floats; RK4's step must resolve it)."""
+        import numpy as np
+
+        a = np.asarray(table.alpha, float)
+        slope = np.max(np.abs(np.diff(np.asarray(table.ct, float)) / np.diff(a)))
+        return math.sqrt(0.5 * rho * area * half_length * speed * speed * slope / inertia)
 
     def init(self, params, wind, t, z, vz_offset, alpha0):
         vel = wind(t, z) + jnp.stack([0.0 * z, 0.0 * z, vz_offset + 0.0 * z])
@@ -230,8 +274,8 @@ class AlternativeModel:
 
 def get_model(name: str):
     """The model called `name` ('point' or 'alternative')."""
-    if name == "point":
+    if name == PointModel.name:
         return PointModel()
-    if name == "alternative":
+    if name == AlternativeModel.name:
         return AlternativeModel()
     raise ValueError(f"model.name: unknown model {name!r}; choose one of {MODELS}")

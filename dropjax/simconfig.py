@@ -16,27 +16,23 @@ over alpha0_deg +- spread, one per drop: the release then holds (n_drops,) array
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import aero as aero_mod
-from . import air as air_mod
 from . import atmosphere as atm
 from . import constants as C
-from . import fall, models, sanity
-from .sanity import MEMORY_FRACTION, available_memory_bytes
 from . import environment as env
+from . import fall, models, sanity
 from . import wind as wind_mod
 from .integrate import Release
+from .sanity import MEMORY_FRACTION, available_memory_bytes
+from .simsettings import PRECISIONS, WIND_KINDS, SimSettings  # noqa: F401
 from .validate import Checker, ConfigError, check_writable, lookup, plain  # noqa: F401
 
-WIND_KINDS = ("loglaw", "uniform", "shear", "gridded", "sounding", "gusts")
 DRAG_LAWS = env.DRAG_LAWS
-PRECISIONS = ("float32", "float64")
 #: RK4's stability region reaches about 2.8 on the real and imaginary axes; we
 #: keep dt * (fastest rate) below this, with the fastest rate evaluated at twice
 #: the terminal speed to leave room for gusts.
@@ -44,8 +40,38 @@ RK4_STABILITY = 2.5
 
 
 @dataclasses.dataclass(frozen=True)
+class SimInfo:
+    """What a simulation flies, as typed values (trajectories.nc's attributes: `as_dict`)."""
+
+    model: str
+    inertia_case: str
+    inertia_kg_m2: float
+    aero_flow: str
+    aero_table_ensemble: int
+    interp: str
+    wind: str
+    dt_s: float
+    save_dt_s: float
+    precision: str
+    mass_kg: float
+    area_m2: float
+    rho_kg_m3: float
+    air: str
+    cd_point: float
+    release_z_m: float
+    vz_offset_ms: float
+    drag_law: str
+    drag_cd_scale: float
+    drag_beta: float
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
 class Simulation:
-    """Everything `integrate.simulate_ensemble` needs, plus metadata for output."""
+    """Everything `integrate.simulate_ensemble` needs, plus metadata for output: `info`
+    typed, `meta` the same as a dict (trajectories.nc's attributes; a caller may add to it)."""
 
     model: Any
     params: models.SondeParams
@@ -58,177 +84,124 @@ class Simulation:
     interp: str
     dtype: str
     meta: dict
+    info: SimInfo | None = None
 
 
 def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> Simulation:
     """Validate `cfg` and build the simulation inputs (see module docstring).
 
-    `gridded_wind` supplies the field when `wind.kind` is 'gridded'.
+    `gridded_wind` supplies the field when `wind.kind` is 'gridded'. Three passes of checks,
+    each ending in one `ConfigError` naming every bad setting: the settings themselves, then
+    what the built world makes of them (the RK4 step's stability, the wind's extent, the
+    release speed), then the size of the work.
     """
-    # Long on purpose: every setting is read and checked here, in one place and in order,
-    # so that one ConfigError names all bad values before anything is built or compiled.
     cfg = plain(cfg)
     ck = Checker(cfg)
-    model_name = ck.choice("model.name", models.MODELS)
-    dtype = ck.choice("integrator.precision", PRECISIONS, "float64")
-    mass = ck.number("sonde.mass", C.MASS)
-    area = ck.number("sonde.area", C.AREA)
-    half_length = ck.number("sonde.half_length", C.HALF_LENGTH)
-    diameter = ck.number("sonde.diameter", C.BODY_DIAMETER)
-    height = ck.number("sonde.height", C.BODY_HEIGHT)
-    air_kind = ck.choice("air.kind", air_mod.AIR_KINDS, "constant")
-    g = ck.number("air.g", C.G)
-    cd = ck.number("model.cd", C.CD_POINT)
-    dt = ck.number("integrator.dt", 0.05)
-    save_dt = ck.number("integrator.save_dt", 0.5)
-    n_drops = ck.number("ensemble.n_drops", 10)
-    duration = ck.number("ensemble.duration", 80.0)
-    z_rel = ck.number("release.z", 600.0)
-    alpha0 = ck.number("release.alpha0_deg", 0.0, positive=False)
-    spread = ck.number("release.alpha0_spread_deg", 0.0, allow_zero=True)
-    interp = ck.choice("aero.interp", aero_mod.INTERPOLATIONS, "cubic")
-    flow = ck.choice("aero.flow", aero_mod.FLOWS, "smooth")
-    wind_kind = ck.choice("wind.kind", WIND_KINDS, "loglaw")
-    gusts = env.gust_settings(ck) if wind_kind == "gusts" else None
-
-    case = lookup(cfg, "inertia.case", "I1")
-    inertia_value = lookup(cfg, "inertia.value")
-    if inertia_value is not None:
-        inertia = ck.number("inertia.value")
-    elif case in C.INERTIA_CASES:
-        inertia = C.inertia(case, mass, diameter, height) if mass > 0 else math.nan
-    else:
-        ck.errors.append(f"inertia.case = {case!r}: unknown; choose one of {list(C.INERTIA_CASES)}"
-                         " or set inertia.value")
-        inertia = math.nan
-
-    if isinstance(lookup(cfg, "ensemble.n_drops"), bool):  # float(True) is 1: not a count
-        ck.errors.append(f"ensemble.n_drops = {lookup(cfg, 'ensemble.n_drops')!r}: must be a "
-                         "whole number of drops, not true/false")
-    elif n_drops == n_drops and n_drops != int(n_drops):
-        ck.errors.append(f"ensemble.n_drops = {n_drops!r}: must be a whole number")
-    for key, x, (lo, hi), u in (("sonde.mass", mass, sanity.SONDE_MASS_RANGE, "kg"),
-                                ("sonde.area", area, sanity.SONDE_AREA_RANGE, "m2")):
-        if x > 0 and (err := sanity.out_of_range(key, x, lo, hi, u, " (real sondes: mini "
-                                                  "0.158 kg, 0.04 m2; RD41 0.32 kg, 0.09 m2)")):
-            ck.errors.append(err)
-    table = None
-    member = lookup(cfg, "aero.table_ensemble")
-    if member is not None and (isinstance(member, bool) or not isinstance(member, int)):
-        ck.errors.append(f"aero.table_ensemble = {member!r}: must be a whole number (a member "
-                         "of dropjax.aero_ensemble.table_ensemble) or null")
-        member = None
-    try:
-        table_file = lookup(cfg, "aero.table")
-        if flow in aero_mod.FLOWS or table_file:
-            table = aero_mod.load_table(flow if flow in aero_mod.FLOWS else "smooth",
-                                        path=table_file, ensemble=member,
-                                        dtype=dtype if dtype in PRECISIONS else None)
-    except ValueError as err:
-        ck.errors.append(f"aero.table: {err}")
-    measured_release = None
-    if wind_kind == "sounding" and lookup(cfg, "wind.release_from_file", True):
-        measured_release = env.measured_release(ck, cfg)
-        if measured_release is not None:  # the file's first free-fall height, its measured vz
-            z_rel = measured_release.z_start
-            duration = max(duration, 1.3 * measured_release.duration)
-    air = env.build_air(ck, cfg, air_kind, dtype if dtype in PRECISIONS else None)
-    drag = env.build_drag_law(ck, cfg, dtype if dtype in PRECISIONS else None)
-    if dtype == "float64" and not jax.config.jax_enable_x64:
+    s = SimSettings.read(ck)
+    gusts = env.gust_settings(ck) if s.wind_kind == "gusts" else None
+    dtype = s.integrator.dtype
+    table = s.aero.load(ck, dtype)
+    z_rel, duration, measured = s.release.z, s.ensemble.duration, None
+    if s.wind_kind == "sounding" and lookup(cfg, "wind.release_from_file", True):
+        measured = env.measured_release(ck, cfg)
+        if measured is not None:  # the file's first free-fall height, its measured vz
+            z_rel, duration = measured.z_start, max(duration, 1.3 * measured.duration)
+    air = env.build_air(ck, cfg, s.air_kind, dtype)
+    drag = env.build_drag_law(ck, cfg, dtype)
+    if s.integrator.precision == "float64" and not jax.config.jax_enable_x64:
         ck.errors.append("integrator.precision = 'float64' needs jax_enable_x64 (the entry points "
                          "set it; call jax.config.update('jax_enable_x64', True) first)")
     ck.fail_if_any()
 
-    # static sizes and the stability of the explicit step
-    ratio = save_dt / dt
-    n_inner = int(round(ratio))
-    if abs(ratio - n_inner) > 1e-9 * max(1.0, ratio) or n_inner < 1:
-        ck.errors.append(f"integrator.save_dt = {save_dt} is not a whole multiple of "
-                         f"integrator.dt = {dt}")
-    # the densest air the sonde meets sets the fastest drag relaxation and pitch rate
-    if air_kind == "constant":  # the configured numbers themselves (as before air profiles)
-        rho = rho_rel = ck.number("air.rho", C.RHO_TUNNEL)
-        mu_rel = ck.number("air.mu", float(atm.sutherland_mu(288.15)))
-    else:
-        rho = float(np.max(env.density_at(air, np.linspace(0.0, max(z_rel, 0.0), 64))))
-        rho_rel = float(env.density_at(air, np.asarray([z_rel]))[0])
-        mu_rel = float(env.viscosity_at(air, np.asarray([z_rel]))[0])
+    n_inner = s.integrator.n_inner(ck)
+    rho, rho_rel, mu_rel = _air_numbers(ck, s.air_kind, air, z_rel)
     scale = float(drag.cd_scale) if drag is not None else 1.0
-    vt = C.terminal_speed(mass, rho, area, scale * min(cd, float(np.min(table.cd))))
-    rates = {"drag relaxation 2g/V_t": 2 * g / vt}
-    if model_name == "alternative":
-        a = np.asarray(table.alpha, float)
-        slope = np.max(np.abs(np.diff(np.asarray(table.ct, float)) / np.diff(a)))
-        v = 2 * vt
-        rates["pitch frequency"] = math.sqrt(0.5 * rho * area * half_length * v * v * slope / inertia)
+    check_stability(ck, s, table, rho, scale)
+    n_save = s.integrator.n_save(duration)
+    arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    if gusts is not None:
+        gridded_wind = env.gust_field(ck, cfg, gusts, duration, z_rel, dtype)
+    wind, t_range = env.build_wind(ck, cfg, s.wind_kind, gridded_wind, arr)
+    t_first, t_last = s.ensemble.release_span(ck, t_range)
+    _check_span(ck, s.wind_kind, gridded_wind, t_range, (t_first, t_last), duration, z_rel)
+    if measured is not None and wind is not None:
+        vz_off = measured.vz_start - float(wind(0.0, jnp.asarray(z_rel))[2])
+    elif s.release.vz_offset is None:
+        cd0 = s.model.reference_cd(s.cd, table, s.aero.interp)
+        vz_off = -float(fall.fall_speed(s.sonde.mass, rho_rel, s.sonde.area, cd0, mu_rel, drag,
+                                        s.g))
+    else:
+        vz_off = s.release.checked_vz_offset(ck)
+    ck.fail_if_any()
+
+    n = int(s.ensemble.n_drops)
+    check_memory(ck, n, n_save, s.model.n_state, 4 if dtype == "float32" else 8)
+    sanity.check_work(ck.errors, f"integrator.dt = {s.integrator.dt:g}, ensemble.n_drops = {n}, "
+                      f"ensemble.duration = {duration:g}", n, duration / s.integrator.dt, n_save,
+                      0, "use a larger integrator.dt (0.05 s is converged), fewer drops or a "
+                      "shorter ensemble.duration")
+    ck.fail_if_any()
+    release_times = np.linspace(t_first, t_last, n) if n > 1 else np.array([t_first])
+    sd = s.sonde
+    params = models.SondeParams(mass=arr(sd.mass), area=arr(sd.area), air=air, g=arr(s.g),
+                                cd=arr(s.cd), inertia=arr(s.inertia.value),
+                                half_length=arr(sd.half_length), aero=table, drag=drag)
+    info = SimInfo(model=s.model.name, inertia_case=s.inertia.case,
+                   inertia_kg_m2=s.inertia.value, aero_flow=s.aero.flow,
+                   aero_table_ensemble=s.aero.member, interp=s.aero.interp, wind=s.wind_kind,
+                   dt_s=s.integrator.dt, save_dt_s=s.integrator.save_dt, precision=dtype,
+                   mass_kg=sd.mass, area_m2=sd.area, rho_kg_m3=rho_rel, air=s.air_kind,
+                   cd_point=s.cd, release_z_m=z_rel, vz_offset_ms=vz_off,
+                   drag_law=lookup(cfg, "drag_law.kind", "paper"), drag_cd_scale=scale,
+                   drag_beta=float(drag.beta) if drag is not None else 0.0)
+    return Simulation(model=s.model, params=params, wind=wind, release_times=arr(release_times),
+                      release=Release(z=arr(z_rel), vz_offset=arr(vz_off),
+                                      alpha0=arr(s.release.alpha0(n))),
+                      dt=arr(s.integrator.dt), n_inner=n_inner, n_save=n_save,
+                      interp=s.aero.interp, dtype=dtype, meta=info.as_dict(), info=info)
+
+
+def _air_numbers(ck: Checker, air_kind: str, air, z_rel: float) -> tuple[float, float, float]:
+    """(the densest air the sonde meets, the density and viscosity at the release): the
+    first sets the fastest drag relaxation and pitch rate."""
+    if air_kind == "constant":  # the configured numbers themselves (as before air profiles)
+        rho = ck.number("air.rho", C.RHO_TUNNEL)
+        return rho, rho, ck.number("air.mu", float(atm.sutherland_mu(288.15)))
+    rho = float(np.max(env.density_at(air, np.linspace(0.0, max(z_rel, 0.0), 64))))
+    return (rho, float(env.density_at(air, np.asarray([z_rel]))[0]),
+            float(env.viscosity_at(air, np.asarray([z_rel]))[0]))
+
+
+def check_stability(ck: Checker, s: SimSettings, table, rho: float, scale: float) -> None:
+    """The explicit RK4 step resolves the fastest rate: the drag relaxation 2 g / V_t and,
+    for a model that pitches, its pitch frequency at twice the terminal speed."""
+    sd = s.sonde
+    vt = C.terminal_speed(sd.mass, rho, sd.area, scale * min(s.cd, float(np.min(table.cd))))
+    rates = {"drag relaxation 2g/V_t": 2 * s.g / vt}
+    pitch = s.model.pitch_frequency(table, rho, sd.area, sd.half_length, 2 * vt, s.inertia.value)
+    if pitch is not None:
+        rates["pitch frequency"] = pitch
     fastest = max(rates, key=rates.get)
+    dt = s.integrator.dt
     if dt * rates[fastest] > RK4_STABILITY:
         ck.errors.append(f"integrator.dt = {dt}: too large for a stable RK4 step; the {fastest} "
                          f"is {rates[fastest]:.3g} 1/s, so dt must be <= "
                          f"{RK4_STABILITY / rates[fastest]:.3g} s")
-    n_save = int(math.floor(duration / save_dt)) + 1
 
-    arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
-    if wind_kind == "gusts":
-        gridded_wind = env.gust_field(ck, cfg, gusts, duration, z_rel, dtype)
-    wind, t_range = env.build_wind(ck, cfg, wind_kind, gridded_wind, arr)
-    t_first = ck.number("ensemble.t_first", t_range[0] if math.isfinite(t_range[0]) else 0.0,
-                        positive=False)
-    default_last = t_range[1] - duration if math.isfinite(t_range[1]) else t_first + 3600.0
-    t_last = lookup(cfg, "ensemble.t_last")
-    t_last = ck.number("ensemble.t_last", positive=False) if t_last is not None else default_last
-    if wind_kind in ("gridded", "gusts") and gridded_wind is not None:
+
+def _check_span(ck: Checker, wind_kind: str, gridded, t_range, span, duration, z_rel) -> None:
+    """The releases and falls inside a gridded wind's time range and below its top."""
+    t_first, t_last = span
+    if wind_kind in ("gridded", "gusts") and gridded is not None:
         if t_first < t_range[0] or t_last + duration > t_range[1]:
             ck.errors.append(
                 f"ensemble release times [{t_first}, {t_last}] s plus ensemble.duration = "
                 f"{duration} s leave the wind field's time range [{t_range[0]}, {t_range[1]}] s")
-        if z_rel > gridded_wind.height_range[1] + 1e-9:
+        if z_rel > gridded.height_range[1] + 1e-9:
             ck.errors.append(f"release.z = {z_rel}: above the wind field's top "
-                             f"{gridded_wind.height_range[1]} m")
+                             f"{gridded.height_range[1]} m")
     if t_last < t_first:
         ck.errors.append(f"ensemble.t_last = {t_last} < ensemble.t_first = {t_first}")
-    vz_off = lookup(cfg, "release.vz_offset")
-    if measured_release is not None and wind is not None:
-        vz_off = measured_release.vz_start - float(wind(0.0, jnp.asarray(z_rel))[2])
-    elif vz_off is None:
-        cd0 = cd if model_name == "point" else float(aero_mod.coefficients(
-            aero_mod.prepare(table, interp), jnp.asarray(0.0, table.alpha.dtype))[0])
-        vz_off = -float(fall.fall_speed(mass, rho_rel, area, cd0, mu_rel, drag, g))
-    else:
-        vz_off = ck.number("release.vz_offset", positive=False)
-        if err := sanity.out_of_range("release.vz_offset", vz_off, -sanity.RELEASE_SPEED_MAX,
-                                      sanity.RELEASE_SPEED_MAX, "m/s", " (a fall speed; null "
-                                      "releases the sonde at its terminal speed)"):
-            ck.errors.append(err)
-    ck.fail_if_any()
-
-    n = int(n_drops)
-    check_memory(ck, n, n_save, 8 if model_name == "alternative" else 6,
-                 4 if dtype == "float32" else 8)
-    sanity.check_work(ck.errors, f"integrator.dt = {dt:g}, ensemble.n_drops = {n}, "
-                      f"ensemble.duration = {duration:g}", n, duration / dt, n_save, 0,
-                      "use a larger integrator.dt (0.05 s is converged), fewer drops or a "
-                      "shorter ensemble.duration")
-    ck.fail_if_any()
-    release_times = np.linspace(t_first, t_last, n) if n > 1 else np.array([t_first])
-    a0 = math.radians(alpha0)
-    if spread:  # one tilt per drop, evenly over alpha0 +- spread
-        a0 = np.radians(np.linspace(alpha0 - spread, alpha0 + spread, n) if n > 1 else [alpha0])
-    params = models.SondeParams(mass=arr(mass), area=arr(area), air=air, g=arr(g), cd=arr(cd),
-                                inertia=arr(inertia), half_length=arr(half_length), aero=table,
-                                drag=drag)
-    meta = dict(model=model_name, inertia_case=case if inertia_value is None else "custom",
-                inertia_kg_m2=inertia, aero_flow=flow, aero_table_ensemble=-1 if member is None else member, interp=interp, wind=wind_kind, dt_s=dt,
-                save_dt_s=save_dt, precision=dtype, mass_kg=mass, area_m2=area,
-                rho_kg_m3=rho_rel, air=air_kind, cd_point=cd, release_z_m=z_rel,
-                vz_offset_ms=vz_off, drag_law=lookup(cfg, "drag_law.kind", "paper"),
-                drag_cd_scale=scale, drag_beta=float(drag.beta) if drag is not None else 0.0)
-    return Simulation(model=models.get_model(model_name), params=params, wind=wind,
-                      release_times=arr(release_times),
-                      release=Release(z=arr(z_rel), vz_offset=arr(vz_off),
-                                      alpha0=arr(a0)),
-                      dt=arr(dt), n_inner=n_inner, n_save=n_save, interp=interp, dtype=dtype,
-                      meta=meta)
 
 
 def check_memory(ck: Checker, n_drops: int, n_save: int, n_state: int, itemsize: int) -> None:
