@@ -224,3 +224,59 @@ def write_json_atomic(obj, path: str | Path) -> Path:
 
     text = json.dumps(json_ready(obj), indent=2)
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def profiles_dataset(bins, prof: dict, r: dict, on_bins: dict, info, method: str,
+                     derivatives: str, wkey: str, width: float) -> xr.Dataset:
+    """profiles.nc: the composited statistics on the height bins (truth, every retrieval,
+    errors; CF attributes from `cf.profile_attrs`) and the chosen retrievals per sonde
+    (dims trajectory, obs as in trajectories.nc).
+
+    **Arguments:** `bins` the `composite.Bins`; `prof` the composited statistics; `r` the
+    per-sonde retrievals; `on_bins` the sonde's x' (`vx`) and retrieved u (`u`) at the bin
+    centres; `info` the `simconfig.SimInfo`; `method` the horizontal retrieval written per
+    sonde and `derivatives` its x', x''; `wkey` the vertical variant (`w_<wkey>` of `r`);
+    `width` the bins' width (m).
+    """
+    data = {k: (("height",), np.asarray(v, float), cf.profile_attrs(k)) for k, v in prof.items()}
+    m = method
+    ok = r["valid"]
+    hder = f"; x', x'' {derivatives}"
+    per = {"u": (r[f"u_{m}"], f"eastward wind retrieved by {m}", cf.HORIZONTAL_METHODS[m] + hder),
+           "v": (r[f"v_{m}"], f"northward wind retrieved by {m}",
+                 cf.HORIZONTAL_METHODS[m] + hder),
+           "w": (r[f"w_{wkey}"], f"upward air velocity retrieved by {wkey}",
+                 cf.VERTICAL_VARIANTS[wkey])}
+    for k, (v, long, comment) in per.items():
+        data[k] = (TRAJECTORY_DIMS, np.where(ok, v, np.nan),
+                   {"units": "m s-1", "long_name": long, "comment": comment + " (no "
+                    "standard_name: a retrieval; the true wind is in trajectories.nc)"})
+    data["vx_on_bins"] = (("trajectory", "height"), on_bins["vx"],
+                          {"units": "m s-1", "long_name": "eastward velocity of the sonde "
+                           "(x', not a wind), interpolated to the bin centres"})
+    data["u_on_bins"] = (("trajectory", "height"), on_bins["u"],
+                         {"units": "m s-1", "long_name": f"eastward wind retrieved by {m}, "
+                          "interpolated to the bin centres", "comment": cf.HORIZONTAL_METHODS[m]})
+    coords = {
+        "height": ("height", bins.centres, {"standard_name": "height", "units": "m",
+                                            "positive": "up", "axis": "Z",
+                                            "long_name": "height of the bin centre"}),
+        "trajectory": ("trajectory", np.arange(ok.shape[0], dtype=np.int32),
+                       {"long_name": "drop index (as in trajectories.nc)"}),
+        "time_since_release": ("obs", r["t"][0], {"units": "s",
+                                                  "long_name": "time since the sonde's release"}),
+        "z": (TRAJECTORY_DIMS, np.where(ok, r["z"], np.nan),
+              {"standard_name": "height", "units": "m", "positive": "up",
+               "long_name": "height of the sonde sample"}),
+    }
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs = {"Conventions": "CF-1.8", "source": "dropjax-simulate",
+                "history": history("dropjax-simulate"),
+                "title": "dropjax composited wind profiles: truth, retrievals, errors",
+                "comment": "statistics over the ensemble in height bins of "
+                           f"{float(width):g} m; standard names only on the "
+                           "truth, retrievals are described by long_name and comment",
+                "retrieval": m, "vertical": wkey, "model": info.model,
+                "inertia": info.inertia_case,
+                "inertia_kg_m2": float(info.inertia_kg_m2)}
+    return ds

@@ -27,7 +27,7 @@ import os
 import sys
 from collections.abc import Iterable, Iterator
 
-__all__ = ["Stages", "bar", "enabled", "redirect_logging", "track"]
+__all__ = ["StageTimer", "Stages", "bar", "enabled", "redirect_logging", "track"]
 
 #: Seconds before a bar appears: short work shows none.
 DELAY_S = 1.0
@@ -98,6 +98,30 @@ class Stages:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class StageTimer(dict):
+    """Seconds per stage (`with timing("field_s"): ...`, added up over repeats), each stage
+    a step of a `Stages` bar when one is given (the name without `_s`)."""
+
+    def __init__(self, stages: Stages | None = None):
+        super().__init__()
+        self.stages = stages
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        import time
+
+        step = self.stages(name.removesuffix("_s")) if self.stages is not None else None
+        if step is not None:
+            step.__enter__()
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self[name] = round(self.get(name, 0.0) + time.perf_counter() - t0, 4)
+            if step is not None:
+                step.__exit__(None, None, None)
 
 
 @contextlib.contextmanager

@@ -146,7 +146,7 @@ def test_a_member_of_the_table_ensemble_is_flown():
     ("composite.width=-1", r"composite\.width = -1"),
 ])
 def test_pipeline_settings_are_refused_before_integration(override, message):
-    from dropjax.apps.simulate import check_pipeline_options
+    from dropjax.experiment import check_pipeline_options
 
     with pytest.raises(ConfigError, match=message):
         check_pipeline_options(_cfg(override))

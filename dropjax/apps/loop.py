@@ -204,7 +204,6 @@ def _check_results(result) -> None:
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="loop")
 def _main(cfg: DictConfig) -> None:
-
     out_dir = output_dir()
     report = run_app("dropjax-loop", lambda: run(cfg, out_dir), out_dir)
     n_rej = len(report["data"]["fit"]["rejected"])

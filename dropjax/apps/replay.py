@@ -263,7 +263,6 @@ def _check_results(result: dict, cfg) -> None:
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="replay")
 def _main(cfg: DictConfig) -> float:
-
     out_dir = output_dir()
     rep = run_app("dropjax-replay", lambda: run(cfg, out_dir), out_dir)
     return float(rep["summary"]["vz_rms_ms"])

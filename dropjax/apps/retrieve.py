@@ -386,7 +386,6 @@ def _fmt(x, f=".2f"):
 
 @hydra.main(version_base="1.3", config_path="pkg://dropjax.configs", config_name="retrieve")
 def _main(cfg: DictConfig) -> None:
-
     out_dir = output_dir()
     run_app("dropjax-retrieve", lambda: run(cfg, out_dir), out_dir)
 
