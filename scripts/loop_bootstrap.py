@@ -58,7 +58,7 @@ def main(argv=None) -> int:
         except ConfigError as err:
             ap.error(str(err))
     from dropjax import io
-    from dropjax.apps.loop import settings_from_config
+    from dropjax.loop.settings import settings_from_config
     from dropjax.loop.effects import Model
     from dropjax.loop.features import build_samples
     from dropjax.loop.fit import fit_model

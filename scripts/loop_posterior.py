@@ -34,7 +34,7 @@ def _loop(name: str, tmp: str, sampling: dict):
 
         from omegaconf import OmegaConf
 
-        from dropjax.apps.loop import settings_from_config
+        from dropjax.loop.settings import settings_from_config
 
         cfg = OmegaConf.load(files("dropjax.configs") / "loop.yaml")
         cfg.pop("hydra", None)   # the run folder's ${now:...} needs Hydra; not used here

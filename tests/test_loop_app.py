@@ -165,7 +165,7 @@ def test_app_bad_setting_and_missing_data(tmp_path):
 ])
 def test_loop_settings_that_used_to_escape_validation_are_refused(override, message):
     """Issue 14, item 3."""
-    from dropjax.apps.loop import settings_from_config
+    from dropjax.loop.settings import settings_from_config
     from dropjax.configs import compose
     from dropjax.simconfig import ConfigError
 
@@ -187,7 +187,7 @@ def test_a_reused_run_directory_is_refused_and_nothing_is_deleted(tmp_path):
 
 
 def test_fit_loss_auto_is_huber_for_raw_d_files_only():
-    from dropjax.apps.loop import settings_from_config
+    from dropjax.loop.settings import settings_from_config
     from dropjax.configs import compose
     from dropjax.simconfig import ConfigError
 

@@ -14,127 +14,15 @@ setting is checked (`dropjax.simconfig.Checker`) before any work.
 from __future__ import annotations
 
 import logging
-import math
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from dropjax.apps.shell import entry, output_dir, run_app
+from dropjax.loop.settings import settings_from_config
 
 log = logging.getLogger("dropjax.loop")
-
-KINDS = ("qc", "avaps_d", "both")
-MIXED = ("reject", "keep")
-
-
-def _loss(plain: dict) -> str:
-    """`fit.loss`, with 'auto' resolved: Huber's for raw D files (their GPS spikes), least
-    squares for ASPEN's filtered QC files."""
-    loss = str(plain.get("fit", {}).get("loss", "auto"))
-    if loss == "auto":
-        return "huber" if plain.get("kind") in ("avaps_d", "both") else "l2"
-    return loss
-
-
-def settings_from_config(cfg) -> LoopSettings:  # noqa: F821
-    """Validated :class:`dropjax.loop.LoopSettings` from the Hydra config.
-
-    **Arguments:** `cfg`: the app's config (a DictConfig or a plain dict).
-
-    **Returns:** the settings. Raises `dropjax.simconfig.ConfigError` listing every bad
-    setting (named with its value): data missing, numbers that are not numbers, unknown
-    choices, and the loop's own rules (``LoopSettings.problems``).
-    """
-    from dropjax.loop import CriterionSettings, EffectSettings, FeatureSettings, LoopSettings
-    from dropjax.loop.features import GROUP_KEYS
-    from dropjax.simconfig import Checker
-
-    plain = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else cfg
-    ck = Checker(plain)
-    if plain.get("data") in (None, "???"):
-        ck.errors.append("data is required: data='<file | folder | glob>'")
-    ck.choice("kind", KINDS)
-    ck.choice("mixed", MIXED)
-
-    def num(key):  # signs and ranges are the loop's own rules (LoopSettings.problems)
-        return ck.number(key, positive=False)
-
-    def whole(key, default: int):
-        x = num(key)
-        return int(x) if math.isfinite(x) else default  # NaN: refused by the Checker already
-
-    def _auto_number(ck_, key):  # 'auto' (or null): None, the loop estimates it
-        from dropjax.validate import lookup
-
-        v = lookup(plain, key, "auto")
-        return None if v in (None, "auto") else ck_.number(key)
-
-    band = plain.get("effects", {}).get("pendulum_band_hz")
-    try:
-        band = tuple(float(x) for x in band)
-        if len(band) != 2:
-            raise ValueError
-    except (TypeError, ValueError):
-        ck.errors.append(f"effects.pendulum_band_hz = {band!r}: must be [low, high] in Hz")
-        band = EffectSettings().pendulum_band_hz
-    feats = FeatureSettings(
-        t_min_s=num("samples.t_min_s"), skip_record_start_s=num("samples.skip_record_start_s"),
-        min_fall_speed=num("samples.min_fall_speed"),
-        accel_window_s=num("samples.accel_window_s"), block_s=num("samples.block_s"),
-        r_dry=num("baseline.r_dry"), rho_constant=num("baseline.rho_constant"),
-        min_samples=whole("samples.min_samples", FeatureSettings.min_samples),
-        thin=whole("samples.thin", FeatureSettings.thin))
-    effs = EffectSettings(g=num("baseline.g"), layer_m=num("effects.layer_m"),
-                          re_ref=num("effects.re_ref"),
-                          group_by=str(ck.choice("effects.group_by", GROUP_KEYS, "flight")),
-                          w_prior_sd_ms=num("effects.w_prior.sd_ms"),
-                          w_prior_surface_m=num("effects.w_prior.surface_m"),
-                          w_prior_length_m=num("effects.w_prior.length_m"),
-                          w_prior_column_mean_sd_ms=num("effects.w_prior.column_mean_sd_ms"),
-                          w_prior_max_z=num("effects.w_prior.max_z"),
-                          w_data_sd_ms=_auto_number(ck, "effects.w_prior.data_sd_ms"),
-                          transient_tau_max_s=num("effects.transient_tau_max_s"),
-                          pendulum_band_hz=band,
-                          pendulum_window_s=num("effects.pendulum_window_s"),
-                          loss=_loss(plain),
-                          huber_k=num("fit.huber_k") if "fit" in plain else 1.345)
-    dc = CriterionSettings
-    crit = CriterionSettings(folds=whole("criterion.folds", dc.folds), z=num("criterion.z"),
-                             min_rel_gain=num("criterion.min_rel_gain"),
-                             one_se=bool(plain.get("criterion", {}).get("one_se")),
-                             seed=whole("criterion.seed", dc.seed),
-                             max_steps=whole("criterion.max_steps", dc.max_steps),
-                             pairs=bool(plain.get("criterion", {}).get("pairs", True)),
-                             z_remove=num("criterion.z_remove"))
-    st = LoopSettings(features=feats, effects=effs, criterion=crit,
-                      base_density=str(plain.get("baseline", {}).get("density")),
-                      candidates=tuple(str(x) for x in (plain.get("candidates") or ())),
-                      horizontal=bool(plain.get("horizontal")),
-                      posterior_samples=whole("posterior.samples", 0),
-                      posterior_warmup=whole("posterior.warmup", 500),
-                      posterior_chains=whole("posterior.chains", 2))
-    ck.errors += st.problems()
-    ck.errors += _count_and_sonde_errors(plain)
-    ck.fail_if_any()
-    return st
-
-
-def _count_and_sonde_errors(plain: dict) -> list[str]:
-    """`criterion.max_steps` a whole number >= 0 (-1 was accepted) and the
-    sonde settings given by hand (`sonde_params`, in the range of real sondes: a negative mass
-    flew inside the batch)."""
-    from dropjax import sanity
-    from dropjax.validate import lookup
-
-    out = []
-    v = lookup(plain, "criterion.max_steps")
-    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                          or v != int(v) or v < 0):
-        out.append(f"criterion.max_steps = {v!r}: must be a whole number >= 0 (the most "
-                   "steps of the stepwise selection)")
-    return out + sanity.sonde_params_errors(plain.get("sonde_params"))
-
 
 def check_settings(cfg) -> None:
     """Every setting checked, nothing read or written: the check `validate.ValidateFirst`

@@ -1,15 +1,20 @@
-"""Settings of a loop run, their checks, and the loop's error."""
+"""Settings of a loop run, their checks, and the loop's error: the loop group's typed
+settings, read from the app's config by `settings_from_config`."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-from ..simconfig import ConfigError
+from ..validate import Checker, ConfigError, lookup, plain
 from .effects import EFFECT_NAMES, EFFECTS, EffectSettings
-from .features import FeatureSettings
+from .features import GROUP_KEYS, FeatureSettings
 
-__all__ = ["DENSITIES", "CriterionSettings", "LoopError", "LoopSettings"]
+__all__ = ["DENSITIES", "KINDS", "MIXED", "CriterionSettings", "LoopError", "LoopSettings",
+           "settings_from_config"]
 
 DENSITIES = ("dry", "moist", "isa", "constant")
+KINDS = ("qc", "avaps_d", "both")
+MIXED = ("reject", "keep")
 
 
 class LoopError(ConfigError):
@@ -127,3 +132,132 @@ class LoopSettings:
         errs = self.problems()
         if errs:
             raise LoopError("; ".join(errs))
+
+
+def _loss(plain: dict) -> str:
+    """`fit.loss`, with 'auto' resolved: Huber's for raw D files (their GPS spikes), least
+    squares for ASPEN's filtered QC files."""
+    loss = str(plain.get("fit", {}).get("loss", "auto"))
+    if loss == "auto":
+        return "huber" if plain.get("kind") in ("avaps_d", "both") else "l2"
+    return loss
+
+
+class _Reader:
+    """Numbers of the loop's config read into a `Checker`: signs and ranges are the loop's
+    own rules (`LoopSettings.problems`), so any finite number is taken here."""
+
+    def __init__(self, ck: Checker):
+        self.ck = ck
+
+    def num(self, key):
+        return self.ck.number(key, positive=False)
+
+    def whole(self, key, default: int):
+        x = self.num(key)
+        return int(x) if math.isfinite(x) else default  # NaN: refused by the Checker already
+
+    def auto(self, key):
+        """'auto' (or null): None, the loop estimates it."""
+        v = lookup(self.ck.cfg, key, "auto")
+        return None if v in (None, "auto") else self.ck.number(key)
+
+
+def _band(ck: Checker) -> tuple:
+    band = ck.cfg.get("effects", {}).get("pendulum_band_hz")
+    try:
+        band = tuple(float(x) for x in band)
+        if len(band) != 2:
+            raise ValueError
+    except (TypeError, ValueError):
+        ck.errors.append(f"effects.pendulum_band_hz = {band!r}: must be [low, high] in Hz")
+        band = EffectSettings().pendulum_band_hz
+    return band
+
+
+def _features(r: _Reader) -> FeatureSettings:
+    num, whole = r.num, r.whole
+    return FeatureSettings(
+        t_min_s=num("samples.t_min_s"), skip_record_start_s=num("samples.skip_record_start_s"),
+        min_fall_speed=num("samples.min_fall_speed"),
+        accel_window_s=num("samples.accel_window_s"), block_s=num("samples.block_s"),
+        r_dry=num("baseline.r_dry"), rho_constant=num("baseline.rho_constant"),
+        min_samples=whole("samples.min_samples", FeatureSettings.min_samples),
+        thin=whole("samples.thin", FeatureSettings.thin))
+
+
+def _effects(r: _Reader, band: tuple) -> EffectSettings:
+    num, cfg = r.num, r.ck.cfg
+    return EffectSettings(g=num("baseline.g"), layer_m=num("effects.layer_m"),
+                          re_ref=num("effects.re_ref"),
+                          group_by=str(r.ck.choice("effects.group_by", GROUP_KEYS, "flight")),
+                          w_prior_sd_ms=num("effects.w_prior.sd_ms"),
+                          w_prior_surface_m=num("effects.w_prior.surface_m"),
+                          w_prior_length_m=num("effects.w_prior.length_m"),
+                          w_prior_column_mean_sd_ms=num("effects.w_prior.column_mean_sd_ms"),
+                          w_prior_max_z=num("effects.w_prior.max_z"),
+                          w_data_sd_ms=r.auto("effects.w_prior.data_sd_ms"),
+                          transient_tau_max_s=num("effects.transient_tau_max_s"),
+                          pendulum_band_hz=band,
+                          pendulum_window_s=num("effects.pendulum_window_s"),
+                          loss=_loss(cfg),
+                          huber_k=num("fit.huber_k") if "fit" in cfg else 1.345)
+
+
+def _criterion(r: _Reader) -> CriterionSettings:
+    num, whole, dc, c = r.num, r.whole, CriterionSettings, r.ck.cfg.get("criterion", {})
+    return CriterionSettings(folds=whole("criterion.folds", dc.folds), z=num("criterion.z"),
+                             min_rel_gain=num("criterion.min_rel_gain"),
+                             one_se=bool(c.get("one_se")),
+                             seed=whole("criterion.seed", dc.seed),
+                             max_steps=whole("criterion.max_steps", dc.max_steps),
+                             pairs=bool(c.get("pairs", True)),
+                             z_remove=num("criterion.z_remove"))
+
+
+def settings_from_config(cfg) -> LoopSettings:
+    """Validated :class:`LoopSettings` from the Hydra config of `dropjax-loop`.
+
+    **Arguments:** `cfg`: the app's config (a DictConfig or a plain dict).
+
+    **Returns:** the settings. Raises `dropjax.validate.ConfigError` listing every bad
+    setting (named with its value): data missing, numbers that are not numbers, unknown
+    choices, and the loop's own rules (``LoopSettings.problems``).
+    """
+    c = plain(cfg)
+    ck = Checker(c)
+    if c.get("data") in (None, "???"):
+        ck.errors.append("data is required: data='<file | folder | glob>'")
+    ck.choice("kind", KINDS)
+    ck.choice("mixed", MIXED)
+    r = _Reader(ck)
+    band = _band(ck)
+    feats = _features(r)
+    effs = _effects(r, band)
+    crit = _criterion(r)
+    st = LoopSettings(features=feats, effects=effs, criterion=crit,
+                      base_density=str(c.get("baseline", {}).get("density")),
+                      candidates=tuple(str(x) for x in (c.get("candidates") or ())),
+                      horizontal=bool(c.get("horizontal")),
+                      posterior_samples=r.whole("posterior.samples", 0),
+                      posterior_warmup=r.whole("posterior.warmup", 500),
+                      posterior_chains=r.whole("posterior.chains", 2))
+    ck.errors += st.problems()
+    ck.errors += _count_and_sonde_errors(c)
+    ck.fail_if_any()
+    return st
+
+
+def _count_and_sonde_errors(plain: dict) -> list[str]:
+    """`criterion.max_steps` a whole number >= 0 (-1 was accepted) and the
+    sonde settings given by hand (`sonde_params`, in the range of real sondes: a negative mass
+    flew inside the batch)."""
+    from .. import sanity
+
+    out = []
+    v = lookup(plain, "criterion.max_steps")
+    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                          or v != int(v) or v < 0):
+        out.append(f"criterion.max_steps = {v!r}: must be a whole number >= 0 (the most "
+                   "steps of the stepwise selection)")
+    return out + sanity.sonde_params_errors(plain.get("sonde_params"))
