@@ -20,7 +20,7 @@ from . import wind as wind_mod
 from .validate import Checker, lookup
 
 __all__ = ["DRAG_LAWS", "density_at", "viscosity_at", "read_sounding", "measured_release",
-           "build_air", "build_drag_law", "build_wind", "gust_settings", "gust_field",
+           "build_air", "read_drag_law", "DRAG_LAW_VIEWS", "build_wind", "gust_settings", "gust_field",
            "tree_cast"]
 
 DRAG_LAWS = ("paper", "aspen", "fitted")
@@ -102,34 +102,57 @@ def build_air(ck: Checker, cfg: dict, kind: str, dtype):
     return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
 
 
-def build_drag_law(ck: Checker, cfg: dict, dtype):
-    """`drag_law.kind`: 'paper' / 'aspen' (constant CD: drag_law.cd_scale, drag_law.beta = 0
-    by default), or 'fitted' (drag_law.file, a `drag_law.yaml`; drag_law.sonde_type picks the
-    law of one type, by default the simulated sonde's preset when the file has a law for it).
-    None when the group is absent (the paper's law)."""
-    kind = lookup(cfg, "drag_law.kind")
-    if kind is None:
+#: How an app reads a fitted drag_law.yaml (`read_drag_law`'s `view`): "one", one law (a
+#: simulation flies one sonde type); "file", the whole file (each sonde its own type's law);
+#: "file_or_type", the whole file unless `drag_law.sonde_type` picks one law.
+DRAG_LAW_VIEWS = ("one", "file", "file_or_type")
+
+
+def read_drag_law(ck: Checker, *, view: str = "one", dtype=None, required: bool = False,
+                  reynolds: bool | None = None, check_range: bool = False):
+    """The `drag_law` group, read the one way every app shares; what an app legitimately
+    reads differently is an argument.
+
+    - `drag_law.kind` absent: None (the paper's law), or, with `required`, an error.
+    - 'paper' / 'aspen': `fall.DragLaw.make(cd_scale, beta, re_ref, reynolds, dtype)` (a
+      constant CD by default: beta = 0). `reynolds=True` evaluates the Re factor even at
+      beta = 0 (the retrieval's law, whose gradient in beta its uncertainty needs);
+      `check_range` also refuses values outside `fall.law_setting_errors`' plausible ranges.
+    - 'fitted': `fall.DragLawFile.read(drag_law.file)`, seen as `view` (`DRAG_LAW_VIEWS`):
+      "one" is the law of `drag_law.sonde_type`, else of `sonde.preset` when the file has a
+      law for it, else the file's default.
+    """
+    kind = lookup(ck.cfg, "drag_law.kind")
+    if kind is None and not required:
         return None
     kind = ck.choice("drag_law.kind", DRAG_LAWS)
-    re_ref = ck.number("drag_law.re_ref", fall.RE_REF)
     if kind in ("paper", "aspen"):
-        scale = ck.number("drag_law.cd_scale", 1.0)
-        beta = ck.number("drag_law.beta", 0.0, positive=False)
-        return fall.DragLaw.make(scale, beta, re_ref, dtype=dtype)
-    if kind == "fitted":
-        path = lookup(cfg, "drag_law.file")
-        if path in (None, "", "???"):
-            ck.errors.append("drag_law.file = None: drag_law=fitted needs the drag_law.yaml "
-                             "that dropjax-loop or dropjax-calibrate target=drag_law wrote")
-            return None
-        try:
-            laws = fall.DragLawFile.read(path)
-            sonde_type = lookup(cfg, "drag_law.sonde_type")
-            if sonde_type is None and lookup(cfg, "sonde.preset") in laws.laws:
-                sonde_type = lookup(cfg, "sonde.preset")
-            return laws.law(sonde_type, dtype=dtype)
-        except fall.DragLawError as err:
-            ck.errors.append(str(err))
+        numbers = (ck.number("drag_law.cd_scale", 1.0),
+                   ck.number("drag_law.beta", 0.0, positive=False),
+                   ck.number("drag_law.re_ref", fall.RE_REF))
+        if check_range:
+            ck.errors += fall.law_setting_errors(*numbers)
+        return fall.DragLaw.make(*numbers, reynolds=reynolds, dtype=dtype)
+    if kind != "fitted":
+        return None
+    path = lookup(ck.cfg, "drag_law.file")
+    if path in (None, "", "???"):
+        ck.errors.append(f"drag_law.file = {path}: drag_law=fitted needs a drag_law.yaml "
+                         "(dropjax-loop writes one in its run folder; dropjax-calibrate "
+                         "target=drag_law in its own)")
+        return None
+    try:
+        laws = fall.DragLawFile.read(path)
+        sonde_type = lookup(ck.cfg, "drag_law.sonde_type")
+        if view == "file" or (view == "file_or_type" and sonde_type is None):
+            return laws
+        if view == "file_or_type":
+            return laws.law(str(sonde_type))
+        if sonde_type is None and lookup(ck.cfg, "sonde.preset") in laws.laws:
+            sonde_type = lookup(ck.cfg, "sonde.preset")
+        return laws.law(sonde_type, dtype=dtype)
+    except fall.DragLawError as err:
+        ck.errors.append(str(err))
     return None
 
 

@@ -107,7 +107,7 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
         if measured is not None:  # the file's first free-fall height, its measured vz
             z_rel, duration = measured.z_start, max(duration, 1.3 * measured.duration)
     air = env.build_air(ck, cfg, s.air_kind, dtype)
-    drag = env.build_drag_law(ck, cfg, dtype)
+    drag = env.read_drag_law(ck, view="one", dtype=dtype)
     if s.integrator.precision == "float64" and not jax.config.jax_enable_x64:
         ck.errors.append("integrator.precision = 'float64' needs jax_enable_x64 (the entry points "
                          "set it; call jax.config.update('jax_enable_x64', True) first)")

@@ -40,8 +40,9 @@ def _source(x):
 
 def settings(cfg) -> dict:
     """Every setting checked (named with its value on failure) before any work."""
-    from dropjax import fall, sanity
-    from dropjax.simconfig import Checker, ConfigError
+    from dropjax import sanity
+    from dropjax.environment import read_drag_law
+    from dropjax.simconfig import Checker
     from dropjax.sounding import FallSettings
 
     plain = OmegaConf.to_container(cfg, resolve=True)
@@ -80,32 +81,12 @@ def settings(cfg) -> dict:
     if dt == dt and dt > 0.2:
         ck.errors.append(f"integrator.dt = {dt}: too large for a stable RK4 step of a sonde's "
                          "drag relaxation (~1 s near the surface); use <= 0.2 s")
-    law = None
-    kind = ck.choice("drag_law.kind", ("paper", "aspen", "fitted"))
-    if kind == "fitted":
-        path = OmegaConf.select(cfg, "drag_law.file", throw_on_missing=False)
-        if path in (None, "???") or OmegaConf.is_missing(cfg.drag_law, "file"):
-            ck.errors.append("drag_law.file = ???: drag_law=fitted needs a drag_law.yaml "
-                             "(dropjax-calibrate target=drag_law, or written by hand)")
-        else:
-            try:
-                law = fall.DragLawFile.read(path)
-                st = OmegaConf.select(cfg, "drag_law.sonde_type")
-                if st is not None:
-                    law = law.law(str(st))
-            except fall.DragLawError as err:
-                ck.errors.append(str(err))
-    elif kind in ("paper", "aspen"):
-        numbers = (ck.number("drag_law.cd_scale", 1.0),
-                   ck.number("drag_law.beta", 0.0, positive=False),
-                   ck.number("drag_law.re_ref", fall.RE_REF))
-        ck.errors += fall.law_setting_errors(*numbers)
-        law = fall.DragLaw.make(*numbers)
+    # the whole drag_law.yaml (each sonde flies its own type's law) unless sonde_type picks one
+    law = read_drag_law(ck, view="file_or_type", required=True, check_range=True)
     sp = OmegaConf.to_container(cfg.sonde_params) if cfg.get("sonde_params") else None
     ck.errors += sanity.sonde_params_errors(sp)
     ck.fail_if_any()
     use_precision(prec)
-    del ConfigError
     return {"fall": fs, "law": law, "model": model, "dt": dt, "save_dt": save_dt,
             "margin": margin, "dtype": prec, "sonde_params": sp}
 

@@ -39,7 +39,8 @@ def _auto_or_number(ck, key):
 def settings(cfg):
     """Every setting checked before any work: `(RetrieveSettings, law, sonde_params, extra)`,
     `extra`: scatter SD (None: auto), whether to run the fall-time check, the grid."""
-    from dropjax import fall, sanity
+    from dropjax import sanity
+    from dropjax.environment import read_drag_law
     from dropjax.retrieve import FALL_SOURCES, RetrieveSettings
     from dropjax.simconfig import Checker
 
@@ -73,25 +74,9 @@ def settings(cfg):
     ck.number("figures_max_sondes", allow_zero=True)
     ck.choice("output.sonde_format", ("netcdf3", "netcdf4"))
     ck.choice("checks.fall_time", ("quadrature", "replay", "none"))
-    law = None
-    kind = ck.choice("drag_law.kind", ("paper", "aspen", "fitted"))
-    if kind == "fitted":
-        path = OmegaConf.select(cfg, "drag_law.file", throw_on_missing=False)
-        if path in (None, "???"):
-            ck.errors.append("drag_law.file = ???: drag_law=fitted needs a drag_law.yaml "
-                             "(dropjax-loop writes one in its run folder; dropjax-calibrate "
-                             "target=drag_law in its own)")
-        else:
-            try:
-                law = fall.DragLawFile.read(path)
-            except fall.DragLawError as err:
-                ck.errors.append(str(err))
-    elif kind in ("paper", "aspen"):
-        numbers = (ck.number("drag_law.cd_scale", 1.0),
-                   ck.number("drag_law.beta", 0.0, positive=False),
-                   ck.number("drag_law.re_ref", fall.RE_REF))
-        ck.errors += fall.law_setting_errors(*numbers)
-        law = fall.DragLaw.make(*numbers, reynolds=True)
+    # the whole drag_law.yaml (each sonde its own type's law); the Re factor always evaluated
+    # (the law's uncertainty needs its gradient in beta)
+    law = read_drag_law(ck, view="file", required=True, reynolds=True, check_range=True)
     sp = OmegaConf.to_container(cfg.sonde_params) if cfg.sonde_params is not None else None
     ck.errors += sanity.sonde_params_errors(sp)
     ck.fail_if_any()
