@@ -215,7 +215,7 @@ def test_replay_whose_sondes_do_not_land_ends_cleanly_with_a_complete_folder(hos
 def test_results_that_are_not_physical_are_named_and_refused():
     from dropjax import sanity
     from dropjax.apps.calibrate import _check_fit
-    from dropjax.apps.retrieve import _not_physical
+    from dropjax.retrieve.batch_run import not_physical as _not_physical
 
     res = sanity.Results("check the drag law")
     res.speed("vz", np.array([-12.0, 215.0, np.nan, np.inf]), sanity.FALL_SPEED_MAX)
