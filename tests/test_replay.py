@@ -273,12 +273,8 @@ def test_app_replays_d_files_found_by_a_glob_of_folders_with_sonde_params(tmp_pa
 def test_the_log_says_which_cd_the_alternative_model_flies():
     """`model=alternative drag_law=aspen` flies the tunnel's CD(alpha) scaled by 1, not the
     files' DragCoef 0.61: the log must not just say 'aspen'."""
-    from omegaconf import OmegaConf
+    from dropjax.replay.run import law_name
 
-    from dropjax.apps.replay import _law_name
-
-    alt = _law_name(OmegaConf.create({"drag_law": {"kind": "aspen"},
-                                      "model": {"name": "alternative"}}))
+    alt = law_name("aspen", None, "alternative")
     assert "tunnel" in alt and "not the files' DragCoef" in alt
-    assert _law_name(OmegaConf.create({"drag_law": {"kind": "aspen"},
-                                       "model": {"name": "point"}})) == "aspen"
+    assert law_name("aspen", None, "point") == "aspen"
