@@ -214,7 +214,7 @@ def test_replay_whose_sondes_do_not_land_ends_cleanly_with_a_complete_folder(hos
 
 def test_results_that_are_not_physical_are_named_and_refused():
     from dropjax import sanity
-    from dropjax.apps.calibrate import _check_fit
+    from dropjax.calibrate.tasks import check_fitted as _check_fit
     from dropjax.retrieve.batch_run import not_physical as _not_physical
 
     res = sanity.Results("check the drag law")
