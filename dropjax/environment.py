@@ -17,6 +17,7 @@ from . import atmosphere as atm
 from . import constants as C
 from . import fall
 from . import wind as wind_mod
+from .defaults import default
 from .validate import Checker, lookup
 
 __all__ = ["DRAG_LAWS", "density_at", "viscosity_at", "read_sounding", "measured_release",
@@ -24,6 +25,10 @@ __all__ = ["DRAG_LAWS", "density_at", "viscosity_at", "read_sounding", "measured
            "tree_cast"]
 
 DRAG_LAWS = ("paper", "aspen", "fitted")
+#: air.mu of a constant air the config leaves out: Sutherland's mu at 15 C, 1.78930e-5 Pa s
+#: (configs/air/constant.yaml writes it rounded, 1.789e-5; only a drag law with a Reynolds
+#: term sees the difference, so a partial config keeps the unrounded value it always had)
+SUTHERLAND_MU_15C = float(atm.sutherland_mu(288.15))
 
 
 def density_at(air, z):
@@ -82,16 +87,16 @@ def build_air(ck: Checker, cfg: dict, kind: str, dtype):
     air.dz)."""
     f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     if kind == "constant":
-        rho = ck.number("air.rho", C.RHO_TUNNEL)
-        mu = ck.number("air.mu", float(atm.sutherland_mu(288.15)))
+        rho = ck.number("air.rho", default(ck.cfg, "air.rho"))
+        mu = ck.number("air.mu", SUTHERLAND_MU_15C)
         return air_mod.ConstantAir(rho=f(rho), mu=f(mu))
     if kind == "isa":
         return air_mod.StandardAir()
     if kind == "sounding":
         from .sounding import FallSettings, profile_air
 
-        hum = ck.choice("air.humidity", ("dry", "moist"), "dry")
-        dz = ck.number("air.dz", 10.0)
+        hum = ck.choice("air.humidity", ("dry", "moist"), default(ck.cfg, "air.humidity"))
+        dz = ck.number("air.dz", default(ck.cfg, "air.dz"))
         ds = read_sounding(ck, "air.file", lookup(cfg, "air.file"))
         if ds is None or hum not in ("dry", "moist") or not dz > 0:
             return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
@@ -157,24 +162,29 @@ def read_drag_law(ck: Checker, *, view: str = "one", dtype=None, required: bool 
 
 
 def build_wind(ck: Checker, cfg: dict, kind: str, gridded, arr):
+    """`wind.kind`'s wind and its time range: an analytic profile (loglaw, uniform, shear;
+    their numbers by default `configs/wind/<kind>.yaml`'s), a measured sounding, or the
+    gridded field (a generated field or gusts)."""
     inf = (-math.inf, math.inf)
+    d = lambda key: default(cfg, key)  # noqa: E731
     if kind == "loglaw":
-        return wind_mod.LogLawWind(ustar=arr(ck.number("wind.ustar", 1.7)),
-                                   z0=arr(ck.number("wind.z0", 0.03))), inf
+        return wind_mod.LogLawWind(ustar=arr(ck.number("wind.ustar", d("wind.ustar"))),
+                                   z0=arr(ck.number("wind.z0", d("wind.z0")))), inf
     if kind == "uniform":
-        uvw = [ck.number(f"wind.{c}", 0.0, positive=False) for c in "uvw"]
+        uvw = [ck.number(f"wind.{c}", d(f"wind.{c}"), positive=False) for c in "uvw"]
         return wind_mod.UniformWind(uvw=arr(uvw)), inf
     if kind == "shear":
-        return wind_mod.LinearShearWind(u0=arr(ck.number("wind.u0", 10.0, positive=False)),
-                                        shear=arr(ck.number("wind.shear", 0.05, positive=False))), inf
+        return wind_mod.LinearShearWind(
+            u0=arr(ck.number("wind.u0", d("wind.u0"), positive=False)),
+            shear=arr(ck.number("wind.shear", d("wind.shear"), positive=False))), inf
     if kind == "sounding":
         from .sounding import FallSettings, profile_wind
 
         ds = read_sounding(ck, "wind.file", lookup(cfg, "wind.file"))
-        w = ck.choice("wind.w", ("none", "aspen"), "none")
+        w = ck.choice("wind.w", ("none", "aspen"), d("wind.w"))
         if ds is None or w not in ("none", "aspen"):
             return None, inf
-        wz = lookup(cfg, "wind.dz", 10.0)
+        wz = lookup(cfg, "wind.dz", d("wind.dz"))
         return profile_wind(ds, FallSettings(dz=float(wz)), w=w, dtype=arr(0.0).dtype), inf
     if kind in ("gridded", "gusts"):
         if gridded is None:
@@ -198,7 +208,8 @@ def gust_field(ck: Checker, cfg: dict, settings: dict, duration: float, z_rel: f
     release height (whole 5 m levels)."""
     t_last = lookup(cfg, "ensemble.t_last")
     t_hi = (ck.number("ensemble.t_last", positive=False) if t_last is not None else
-            ck.number("ensemble.t_first", 0.0, positive=False) + 3600.0) + duration
+            ck.number("ensemble.t_first", default(cfg, "ensemble.t_first"), positive=False)
+            + 3600.0) + duration
     if not math.isfinite(t_hi):
         return None  # the error is recorded
     kw = {k: v for k, v in settings.items() if k != "seed"}

@@ -22,11 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import atmosphere as atm
 from . import constants as C
 from . import environment as env
 from . import fall, models, sanity
 from . import wind as wind_mod
+from .defaults import default
 from .integrate import Release
 from .sanity import MEMORY_FRACTION, available_memory_bytes
 from .simsettings import PRECISIONS, WIND_KINDS, SimSettings  # noqa: F401
@@ -165,8 +165,8 @@ def _air_numbers(ck: Checker, air_kind: str, air, z_rel: float) -> tuple[float, 
     """(the densest air the sonde meets, the density and viscosity at the release): the
     first sets the fastest drag relaxation and pitch rate."""
     if air_kind == "constant":  # the configured numbers themselves (as before air profiles)
-        rho = ck.number("air.rho", C.RHO_TUNNEL)
-        return rho, rho, ck.number("air.mu", float(atm.sutherland_mu(288.15)))
+        rho = ck.number("air.rho", default(ck.cfg, "air.rho"))
+        return rho, rho, ck.number("air.mu", env.SUTHERLAND_MU_15C)
     rho = float(np.max(env.density_at(air, np.linspace(0.0, max(z_rel, 0.0), 64))))
     return (rho, float(env.density_at(air, np.asarray([z_rel]))[0]),
             float(env.viscosity_at(air, np.asarray([z_rel]))[0]))

@@ -4,14 +4,17 @@ One small frozen value per group of `configs/simulate.yaml` (`sonde`, `integrato
 `ensemble`, `release`, `inertia`, `aero`, `air`, `wind`, `drag_law`, `model`), each read by
 `read(ck)` from a `validate.Checker`: every bad setting is recorded there, named with its
 value, so `simconfig.build_simulation` reports all of them at once. After `read` the raw
-config is not needed again: the builders take these values, not the dict.
+config is not needed again: the builders take these values, not the dict. A setting the
+config leaves out takes the YAML's value (`dropjax.defaults`: what dropjax-simulate would
+compose), so the defaults are written once.
 
 A value read from a setting with an error is NaN or the bad value itself; `build_simulation`
 calls `Checker.fail_if_any` before any of them is used to build something.
 
 **Where do I add a config group?** A `configs/<group>/` folder with its YAML options (the
-defaults live there), a frozen dataclass here with `read(ck)` naming each bad setting in
-`ck`, and one line in `SimSettings.read`.
+defaults live there, and the group in `configs/simulate.yaml`'s defaults list), a frozen
+dataclass here with `read(ck)` naming each bad setting in `ck` (defaults through `_yaml`),
+and one line in `SimSettings.read`.
 """
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ from . import aero as aero_mod
 from . import air as air_mod
 from . import constants as C
 from . import models, sanity
+from .defaults import default
 from .validate import Checker, lookup
 
 __all__ = ["Aero", "Ensemble", "Inertia", "Integrator", "PRECISIONS", "Release", "SimSettings",
@@ -29,6 +33,12 @@ __all__ = ["Aero", "Ensemble", "Inertia", "Integrator", "PRECISIONS", "Release",
 
 WIND_KINDS = ("loglaw", "uniform", "shear", "gridded", "sounding", "gusts")
 PRECISIONS = ("float32", "float64")
+
+
+def _yaml(ck: Checker, key: str):
+    """The default of `key` for this config: the YAML's (`dropjax.defaults`), never a second
+    copy in Python."""
+    return default(ck.cfg, key)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,10 +55,10 @@ class Sonde:
 
     @classmethod
     def read(cls, ck: Checker) -> Sonde:
-        return cls(mass=ck.number("sonde.mass", C.MASS), area=ck.number("sonde.area", C.AREA),
-                   half_length=ck.number("sonde.half_length", C.HALF_LENGTH),
-                   diameter=ck.number("sonde.diameter", C.BODY_DIAMETER),
-                   height=ck.number("sonde.height", C.BODY_HEIGHT),
+        return cls(mass=ck.number("sonde.mass", _yaml(ck, "sonde.mass")), area=ck.number("sonde.area", _yaml(ck, "sonde.area")),
+                   half_length=ck.number("sonde.half_length", _yaml(ck, "sonde.half_length")),
+                   diameter=ck.number("sonde.diameter", _yaml(ck, "sonde.diameter")),
+                   height=ck.number("sonde.height", _yaml(ck, "sonde.height")),
                    preset=lookup(ck.cfg, "sonde.preset"))
 
     def check_ranges(self, ck: Checker) -> None:
@@ -70,9 +80,9 @@ class Integrator:
 
     @classmethod
     def read(cls, ck: Checker) -> Integrator:
-        precision = ck.choice("integrator.precision", PRECISIONS, "float64")
-        return cls(precision=precision, dt=ck.number("integrator.dt", 0.05),
-                   save_dt=ck.number("integrator.save_dt", 0.5))
+        precision = ck.choice("integrator.precision", PRECISIONS, _yaml(ck, "integrator.precision"))
+        return cls(precision=precision, dt=ck.number("integrator.dt", _yaml(ck, "integrator.dt")),
+                   save_dt=ck.number("integrator.save_dt", _yaml(ck, "integrator.save_dt")))
 
     @property
     def dtype(self) -> str | None:
@@ -102,14 +112,14 @@ class Ensemble:
 
     @classmethod
     def read(cls, ck: Checker) -> Ensemble:
-        n_drops = ck.number("ensemble.n_drops", 10)
+        n_drops = ck.number("ensemble.n_drops", _yaml(ck, "ensemble.n_drops"))
         raw = lookup(ck.cfg, "ensemble.n_drops")
         if isinstance(raw, bool):  # float(True) is 1: not a count
             ck.errors.append(f"ensemble.n_drops = {raw!r}: must be a whole number of drops, "
                              "not true/false")
         elif n_drops == n_drops and n_drops != int(n_drops):
             ck.errors.append(f"ensemble.n_drops = {n_drops!r}: must be a whole number")
-        return cls(n_drops=n_drops, duration=ck.number("ensemble.duration", 80.0))
+        return cls(n_drops=n_drops, duration=ck.number("ensemble.duration", _yaml(ck, "ensemble.duration")))
 
     def release_span(self, ck: Checker, t_range: tuple[float, float]) -> tuple[float, float]:
         """(t_first, t_last) of the releases: by default the wind's time range less the
@@ -121,13 +131,6 @@ class Ensemble:
         if lookup(ck.cfg, "ensemble.t_last") is None:
             return t_first, default_last
         return t_first, ck.number("ensemble.t_last", positive=False)
-
-    def last_release_bound(self, ck: Checker) -> float:
-        """The last release time before the wind exists (a gust field's length):
-        `ensemble.t_last`, else t_first plus an hour."""
-        if lookup(ck.cfg, "ensemble.t_last") is not None:
-            return ck.number("ensemble.t_last", positive=False)
-        return ck.number("ensemble.t_first", 0.0, positive=False) + 3600.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,9 +145,9 @@ class Release:
 
     @classmethod
     def read(cls, ck: Checker) -> Release:
-        z = ck.number("release.z", 600.0)
-        alpha0 = ck.number("release.alpha0_deg", 0.0, positive=False)
-        spread = ck.number("release.alpha0_spread_deg", 0.0, allow_zero=True)
+        z = ck.number("release.z", _yaml(ck, "release.z"))
+        alpha0 = ck.number("release.alpha0_deg", _yaml(ck, "release.alpha0_deg"), positive=False)
+        spread = ck.number("release.alpha0_spread_deg", 0.0, allow_zero=True)  # not in the YAML
         return cls(z=z, alpha0_deg=alpha0, spread_deg=spread,
                    vz_offset=lookup(ck.cfg, "release.vz_offset"))
 
@@ -177,7 +180,7 @@ class Inertia:
 
     @classmethod
     def read(cls, ck: Checker, sonde: Sonde) -> Inertia:
-        case = lookup(ck.cfg, "inertia.case", "I1")
+        case = lookup(ck.cfg, "inertia.case", _yaml(ck, "inertia.case"))
         if lookup(ck.cfg, "inertia.value") is not None:
             return cls(case="custom", value=ck.number("inertia.value"))
         if case in C.INERTIA_CASES:
@@ -201,8 +204,8 @@ class Aero:
 
     @classmethod
     def read(cls, ck: Checker) -> Aero:
-        interp = ck.choice("aero.interp", aero_mod.INTERPOLATIONS, "cubic")
-        flow = ck.choice("aero.flow", aero_mod.FLOWS, "smooth")
+        interp = ck.choice("aero.interp", aero_mod.INTERPOLATIONS, _yaml(ck, "aero.interp"))
+        flow = ck.choice("aero.flow", aero_mod.FLOWS, _yaml(ck, "aero.flow"))
         member = lookup(ck.cfg, "aero.table_ensemble")
         if member is not None and (isinstance(member, bool) or not isinstance(member, int)):
             ck.errors.append(f"aero.table_ensemble = {member!r}: must be a whole number (a "
@@ -246,7 +249,7 @@ class SimSettings:
         integrator = Integrator.read(ck)
         sonde = Sonde.read(ck)
         air_kind = ck.choice("air.kind", air_mod.AIR_KINDS, "constant")
-        g, cd = ck.number("air.g", C.G), ck.number("model.cd", C.CD_POINT)
+        g, cd = ck.number("air.g", _yaml(ck, "air.g")), ck.number("model.cd", _yaml(ck, "model.cd"))
         ensemble, release, aero = Ensemble.read(ck), Release.read(ck), Aero.read(ck)
         wind_kind = ck.choice("wind.kind", WIND_KINDS, "loglaw")
         inertia = Inertia.read(ck, sonde)
