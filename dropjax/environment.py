@@ -20,9 +20,9 @@ from . import wind as wind_mod
 from .defaults import default
 from .validate import Checker, lookup
 
-__all__ = ["DRAG_LAWS", "density_at", "viscosity_at", "read_sounding", "measured_release",
-           "build_air", "read_drag_law", "DRAG_LAW_VIEWS", "build_wind", "gust_settings", "gust_field",
-           "tree_cast"]
+__all__ = ["DRAG_LAWS", "DRAG_LAW_VIEWS", "SUTHERLAND_MU_15C", "density_at", "viscosity_at",
+           "read_sounding", "measured_release", "build_air", "read_drag_law", "build_wind",
+           "gust_settings", "gust_field", "tree_cast"]
 
 DRAG_LAWS = ("paper", "aspen", "fitted")
 #: air.mu of a constant air the config leaves out: Sutherland's mu at 15 C, 1.78930e-5 Pa s

@@ -23,7 +23,8 @@ import numpy as np
 __all__ = ["CD_RANGE", "EXIT_NOT_PHYSICAL", "FALL_SPEED_MAX", "HORIZONTAL_WIND_MAX",
            "MASS_RATIO_RANGE", "MEMORY_FRACTION", "RELEASE_SPEED_MAX", "ResultError", "Results",
            "SECONDS_PER_STEP", "SONDE_AREA_RANGE", "SONDE_MASS_RANGE", "STEP_BUDGET",
-           "VERTICAL_WIND_MAX", "available_memory_bytes", "check_work", "out_of_range", "sonde_params_errors"]
+           "VERTICAL_WIND_MAX", "available_memory_bytes", "check_work", "out_of_range",
+           "sonde_params_errors"]
 
 #: |vz| of a falling sonde, m/s: the terminal speed of an RD41 at 20 km is ~36 m/s, at the
 #: surface ~11 m/s; 100 m/s is a sonde whose drag law or mass cannot be right.

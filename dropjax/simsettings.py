@@ -55,7 +55,8 @@ class Sonde:
 
     @classmethod
     def read(cls, ck: Checker) -> Sonde:
-        return cls(mass=ck.number("sonde.mass", _yaml(ck, "sonde.mass")), area=ck.number("sonde.area", _yaml(ck, "sonde.area")),
+        return cls(mass=ck.number("sonde.mass", _yaml(ck, "sonde.mass")),
+                   area=ck.number("sonde.area", _yaml(ck, "sonde.area")),
                    half_length=ck.number("sonde.half_length", _yaml(ck, "sonde.half_length")),
                    diameter=ck.number("sonde.diameter", _yaml(ck, "sonde.diameter")),
                    height=ck.number("sonde.height", _yaml(ck, "sonde.height")),
@@ -119,7 +120,8 @@ class Ensemble:
                              "not true/false")
         elif n_drops == n_drops and n_drops != int(n_drops):
             ck.errors.append(f"ensemble.n_drops = {n_drops!r}: must be a whole number")
-        return cls(n_drops=n_drops, duration=ck.number("ensemble.duration", _yaml(ck, "ensemble.duration")))
+        return cls(n_drops=n_drops,
+                   duration=ck.number("ensemble.duration", _yaml(ck, "ensemble.duration")))
 
     def release_span(self, ck: Checker, t_range: tuple[float, float]) -> tuple[float, float]:
         """(t_first, t_last) of the releases: by default the wind's time range less the

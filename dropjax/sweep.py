@@ -92,14 +92,25 @@ def _number(text):
     return x if math.isfinite(x) else None
 
 
+def _pitches(model) -> bool:
+    """Whether the run's model (its name in summary.json) flies a pitch, so an inertia;
+    a name this code does not know counts as pitching (its inertia is shown)."""
+    from dropjax.models import get_model
+
+    try:
+        return get_model(str(model)).pitches
+    except ValueError:
+        return True
+
+
 def inertia_label(s: dict) -> str:
     """The inertia a run flew, as comparison.md shows it: '-' for the point model, the case
     and value, 'inertia.value' for a set value, and the mass when the case was recomputed for
     a sonde heavier or lighter than the paper's."""
     from dropjax import constants as C
 
-    if s.get("model") == "point":
-        return "- (point model)"
+    if not _pitches(s.get("model")):
+        return f"- ({s.get('model')} model)"
     case, val = s.get("inertia"), s.get("inertia_kg_m2")
     if not isinstance(val, (int, float)):
         return str(case)
@@ -242,7 +253,7 @@ def _x_values(key: str, vals: list, rows: list[dict]):
     if key == "inertia":
         x = [r.get("inertia_kg_m2") for r in rows]
         ok = all(isinstance(v, (int, float)) for v in x) and all(
-            r.get("model") != "point" for r in rows)
+            _pitches(r.get("model")) for r in rows)
         return (x, "inertia (kg m2)") if ok else None
     x = [_number(v) for v in vals]
     return (x, key) if all(v is not None for v in x) else None

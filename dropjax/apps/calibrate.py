@@ -26,8 +26,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from dropjax.apps.shell import (EXIT_BAD_INPUT, entry, output_dir, quiet_jax, run_app,
-                                use_precision)
+from dropjax.apps.shell import EXIT_BAD_INPUT, entry, output_dir, quiet_jax, run_app, use_precision
 
 log = logging.getLogger("dropjax.calibrate")
 

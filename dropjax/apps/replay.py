@@ -37,6 +37,7 @@ def settings(cfg) -> ReplaySettings:
     """Every setting checked (named with its value on failure) before any work."""
     from dropjax import sanity
     from dropjax.environment import read_drag_law
+    from dropjax.models import MODELS
     from dropjax.simconfig import Checker
     from dropjax.sounding import FallSettings
 
@@ -45,7 +46,7 @@ def settings(cfg) -> ReplaySettings:
     if OmegaConf.is_missing(cfg, "data"):
         ck.errors.append("data = ???: give the sondes: data='<file | folder | glob>' or a list")
     ck.choice("kind", ("qc", "avaps_d", "both"))
-    model = ck.choice("model.name", ("point", "alternative"))
+    model = ck.choice("model.name", MODELS)
     ck.choice("baseline", ("aspen", None))
     hum = ck.choice("fall.humidity", ("dry", "moist"))
     ck.choice("wind_w", ("none", "aspen"))

@@ -13,8 +13,8 @@ never one that looks like a success. It is written only into a folder this proce
 there.
 
 Every app also keeps JAX's compiled programs on disk (`compile_cache.use_compile_cache`,
-called by the entry-point preflight `preflight_or_exit` before anything compiles): a second run with the
-same shapes loads its programs instead of compiling them again.
+called by the entry-point preflight `preflight_or_exit` before anything compiles): a second
+run with the same shapes loads its programs instead of compiling them again.
 
 Each app is its settings (its `check_settings`, which `validate.ValidateFirst` runs before
 Hydra writes anything), its `run(cfg, out_dir)` and two lines here: `entry(app, hydra_main)`

@@ -51,9 +51,8 @@ def iterations(bar, every: int = 10):
 def run_fit(c: dict, out_dir: Path) -> dict:
     """Targets scalar and table: observations, fit, identifiability, outputs."""
     from .. import progress
-    from . import fit
-    from . import experiment, plots
     from ..output import atomic_write
+    from . import experiment, fit, plots
 
     t0 = time.perf_counter()
     ex = experiment.build_fit(c)
@@ -168,8 +167,8 @@ def check_fitted(out: dict, kind: str) -> None:
 def run_mass_ratio(c: dict, out_dir: Path) -> dict:
     """Target (c): K = m / (CD A) from fall rates (synthetic profiles or ASPEN QC files)."""
     from .. import io
-    from . import CalibrationError, mass_ratio
     from ..simconfig import ConfigError
+    from . import CalibrationError, mass_ratio
 
     kw, kind, path = mass_ratio_settings(c)
     rejected = []
@@ -198,6 +197,7 @@ def drag_law_settings(c: dict):
     """target=drag_law's settings, checked: `(path, model, re_ref, min_sondes_beta,
     per_sonde, sonde_sd, FallSettings)`."""
     from .. import fall
+    from ..models import MODELS
     from ..simconfig import Checker
     from ..sounding import FallSettings
 
@@ -206,7 +206,7 @@ def drag_law_settings(c: dict):
     if c["data"].get("kind") != "files" or path in (None, "", "???"):
         ck.errors.append(f"data.path = {path!r}: target=drag_law needs measured files "
                          "(data=files data.path='<file | folder | glob>' or a list)")
-    model = ck.choice("target.model", ("point", "alternative"))
+    model = ck.choice("target.model", MODELS)
     re_ref = ck.number("target.re_ref")
     ck.errors += [e for e in fall.law_setting_errors(1.0, 0.0, re_ref, "target")]
     n_beta = ck.number("target.min_sondes_beta")
