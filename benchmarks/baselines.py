@@ -287,7 +287,7 @@ def paper_setup(name: str, uvw, dtype):
     at 600 m falling at the terminal speed of its model's CD (0.61, or CD(0) of the table)."""
     import jax.numpy as jnp
 
-    from dropjax import aero, air, constants as C, integrate, models, wind
+    from dropjax import aero, air, constants as C, fall, integrate, models, wind
 
     f = lambda x: jnp.asarray(x, dtype)  # noqa: E731
     p = models.SondeParams(mass=f(C.MASS), area=f(C.AREA), g=f(C.G),
@@ -295,8 +295,8 @@ def paper_setup(name: str, uvw, dtype):
                            cd=f(C.CD_POINT), inertia=f(C.inertia("I1")),
                            half_length=f(C.HALF_LENGTH), aero=aero.load_table(dtype=dtype))
     g = wind.GriddedWind(f(uvw), f(0.0), f(0.1), f(5.0), f(5.0))
-    vt = C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA,
-                          C.CD_POINT if name == "point" else float(p.aero.cd[15]))
+    vt = float(fall.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA,
+                                   C.CD_POINT if name == "point" else float(p.aero.cd[15])))
     rel = integrate.Release(z=f(600.0), vz_offset=f(-vt), alpha0=f(0.0))
     return models.get_model(name), p, g, rel
 

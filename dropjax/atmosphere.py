@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import array_module as _xp
 from .constants import RHO_TUNNEL
 
 __all__ = [
@@ -54,17 +55,6 @@ TUNNEL_RHO = RHO_TUNNEL
 # Sutherland's law for air (White, Viscous Fluid Flow, 3rd ed., Table 1-2):
 # mu = mu0 (T / T0)^1.5 (T0 + S) / (T + S): (mu0 Pa s, T0 K, S K).
 MU_SUTHERLAND = (1.716e-5, 273.15, 110.4)
-
-
-def _xp(*args):
-    """jax.numpy if any argument is a JAX array or tracer, else numpy."""
-    for a in args:
-        mod = type(a).__module__
-        if mod.startswith("jax") or mod.startswith("jaxlib"):
-            import jax.numpy as jnp
-
-            return jnp
-    return np
 
 
 def rho_dry(p, T, r_dry: float = R_DRY_ASPEN):

@@ -74,7 +74,7 @@ TRAJECTORY_COORDS: dict[str, dict[str, str]] = {
                                                 "not land)"},
 }
 
-#: The horizontal retrievals (dropjax.retrieval.HORIZONTAL): what each computes.
+#: The horizontal retrievals (dropjax.experiment_retrieval.HORIZONTAL): what each computes.
 HORIZONTAL_METHODS: dict[str, str] = {
     "raw": "raw: u = x', the sonde's own velocity (no correction of its lag)",
     "find1": "find1 (Hock and Franklin 1999 wind finding): u = x' - x'' z'/g",

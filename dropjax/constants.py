@@ -101,11 +101,3 @@ def sonde_preset(name: str) -> dict:
     if name not in SONDES:
         raise ValueError(f"sonde.preset = {name!r}: unknown; choose one of {list(SONDES)}")
     return dict(SONDES[name])
-
-
-def terminal_speed(mass: float, rho: float, area: float, cd: float, g: float = G) -> float:
-    """Still-air terminal fall speed of a point object, sqrt(2 m g / (rho A CD)) [m s^-1]
-    (`dropjax.fall.terminal_speed` for arrays), as a Python float."""
-    from .fall import terminal_speed as vt
-
-    return float(vt(mass, rho, area, cd, g))

@@ -33,7 +33,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .atmosphere import _xp, sutherland_mu
+from .arrays import array_module as _xp
+from .atmosphere import sutherland_mu
 from .constants import G
 
 __all__ = [

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import composite as comp
-from . import retrieval as ret
+from . import experiment_retrieval as ret
 from . import smoothing
 from .sampling import sample
 

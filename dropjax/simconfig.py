@@ -153,7 +153,7 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
         rho_rel = float(env.density_at(air, np.asarray([z_rel]))[0])
         mu_rel = float(env.viscosity_at(air, np.asarray([z_rel]))[0])
     scale = float(drag.cd_scale) if drag is not None else 1.0
-    vt = C.terminal_speed(mass, rho, area, scale * min(cd, float(np.min(table.cd))))
+    vt = float(fall.terminal_speed(mass, rho, area, scale * min(cd, float(np.min(table.cd)))))
     rates = {"drag relaxation 2g/V_t": 2 * g / vt}
     if model_name == "alternative":
         a = np.asarray(table.alpha, float)

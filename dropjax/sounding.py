@@ -23,8 +23,8 @@ from . import air as air_mod
 from . import atmosphere as atm
 from . import wind as wind_mod
 
-__all__ = ["FallSettings", "MeasuredFall", "measured_fall", "fall_model_settings", "profile_air", "profile_wind",
-           "local_xy", "SoundingError"]
+__all__ = ["FallSettings", "MeasuredFall", "measured_fall", "free_fall_mask",
+           "fall_model_settings", "profile_air", "profile_wind", "local_xy", "SoundingError"]
 
 EARTH_RADIUS = 6371000.0  # m, mean radius (local east/north offsets from lat/lon)
 
@@ -109,6 +109,34 @@ def fall_model_settings(ds, error=None):
     return src, m, area, cd
 
 
+def free_fall_mask(t, vz, attrs, skip_start_s: float, min_fall_speed: float,
+                   usable=None) -> np.ndarray:
+    """The free-fall samples of one record (bool mask): the one selector of the replay
+    (`measured_fall`), the measured-sonde retrieval (`retrieve.sonde`) and the loop's features
+    (`loop.features`).
+
+    **Arguments:**
+    - `t`, `vz`: the record's times (s since release, increasing) and vertical velocity.
+    - `attrs`: the dataset's attributes (a reader's `partial_fall` / `valid_from_time`).
+    - `skip_start_s`: seconds after the first finite vz left out (ASPEN's dz filter edge, the
+      release transient of raw D files: docs/loop.md).
+    - `min_fall_speed`: m/s; slower samples (the splash, on the surface) are left out.
+    - `usable`: the caller's own needs (finite height, p, T, ...), or None.
+
+    **Returns:** True where vz is finite, `usable` holds, the sample is `skip_start_s` after
+    the first finite vz, it falls faster than `min_fall_speed`, and (in a record its reader
+    marked `partial_fall`) at or after `valid_from_time`.
+    """
+    okv = np.isfinite(vz)
+    ok = okv if usable is None else okv & usable
+    if okv.any():
+        ok = ok & (t >= t[okv][0] + skip_start_s)
+    ok = ok & (-vz > min_fall_speed)
+    if int(attrs.get("partial_fall", 0) or 0):
+        ok = ok & (t >= float(attrs.get("valid_from_time", -np.inf)))
+    return ok
+
+
 def measured_fall(ds, settings: FallSettings = FallSettings()) -> MeasuredFall:
     """The free-fall samples of one sonde dataset; raises `SoundingError` when there are too
     few, or when the file has no fall-model settings (m, A, CD)."""
@@ -117,13 +145,10 @@ def measured_fall(ds, settings: FallSettings = FallSettings()) -> MeasuredFall:
     t = np.asarray(ds["time"].values, dtype=np.float64)
     z = heights(ds)
     vz = _col(ds, "vz")
-    okv = np.isfinite(vz)
-    if not okv.any():
+    if not np.isfinite(vz).any():
         raise SoundingError(src, "vz: no finite vertical velocity", "all_nan")
-    ok = okv & np.isfinite(z) & (t >= t[okv][0] + settings.skip_start_s)
-    ok &= -vz > settings.min_fall_speed
-    if int(a.get("partial_fall", 0) or 0):
-        ok &= t >= float(a.get("valid_from_time", -np.inf))
+    ok = free_fall_mask(t, vz, a, settings.skip_start_s, settings.min_fall_speed,
+                        usable=np.isfinite(z))
     idx = np.flatnonzero(ok)
     if idx.size < settings.min_samples:
         raise SoundingError(src, f"{idx.size} free-fall samples (finite z and vz, "

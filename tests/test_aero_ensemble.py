@@ -9,6 +9,7 @@ from helpers import params, release, run
 from dropjax import aero, wind
 from dropjax import aero_ensemble as E
 from dropjax import constants as C
+from dropjax import fall
 
 
 @pytest.fixture(scope="module")
@@ -116,5 +117,5 @@ def test_model_flies_a_member_table_near_its_trim_terminal_speed(member):
     assert np.isfinite(np.asarray(tr.y)).all()
     at, _ = E.trim_point(E.table_ensemble(30, 0)[member])
     cd_trim = float(aero.coefficients(aero.prepare(tab), jnp.radians(at))[0])
-    vt = C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, cd_trim)
+    vt = float(fall.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, cd_trim))
     assert -float(tr.y[0, -1, 5]) == pytest.approx(vt, rel=2e-3)  # 6e-5 for members 3, 17

@@ -2,6 +2,7 @@
 import pytest
 
 from dropjax import constants as C
+from dropjax import fall
 
 
 @pytest.mark.parametrize("case, paper", [("I1", 0.00498), ("I2", 0.00488), ("I3", 0.00506)])
@@ -22,4 +23,5 @@ def test_unknown_inertia_case_is_named():
 
 def test_point_terminal_speed_formula():
     # NOTES section 1: sqrt(2 m g / (rho A CD)) = 11.61 m/s at rho = 1.235, CD = 0.61
-    assert C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, C.CD_POINT) == pytest.approx(11.61, abs=0.01)
+    vt = float(fall.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, C.CD_POINT))
+    assert vt == pytest.approx(11.61, abs=0.01)

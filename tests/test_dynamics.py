@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from helpers import params, release, run
 
-from dropjax import aero, constants as C, integrate, models, wind
+from dropjax import aero, constants as C, fall, integrate, models, wind
 
 f = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
 STILL = wind.UniformWind(f([0.0, 0.0, 0.0]))
@@ -15,7 +15,7 @@ LOGLAW = wind.LogLawWind(f(1.7), f(0.03))
 def test_point_model_terminal_speed_in_still_air():
     # falls 40 s from a slow start: the speed approaches sqrt(2 m g / (rho A CD)) = 11.61 m/s
     tr = run("point", STILL, n_save=81, rel=release(z=2000.0, vz_offset=-5.0))
-    vt = C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, C.CD_POINT)
+    vt = float(fall.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, C.CD_POINT))
     assert -float(tr.y[0, -1, 5]) == pytest.approx(vt, rel=1e-6)
     assert -float(tr.y[0, -1, 5]) == pytest.approx(11.61, rel=3e-3)
 
@@ -27,10 +27,12 @@ def test_alternative_model_aligned_falls_at_cd0_speed():
     # the fall speed is the point-object formula with CD(alpha)
     alpha_end = float(tr.alpha[0, -40:].mean())
     cd_end = float(aero.coefficients(aero.prepare(aero.load_table()), f(alpha_end))[0])
-    assert v_end == pytest.approx(C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, cd_end), rel=2e-3)
+    assert v_end == pytest.approx(float(fall.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, cd_end)),
+                                  rel=2e-3)
     cd0 = float(aero.load_table().cd[15])
     assert cd0 == pytest.approx(0.51, abs=1e-3)
-    assert v_end == pytest.approx(C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, cd0), rel=3e-3)
+    assert v_end == pytest.approx(float(fall.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, cd0)),
+                                  rel=3e-3)
     assert v_end == pytest.approx(12.7, abs=0.05)
 
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from helpers import release, run
 
-from dropjax import composite, constants as C, retrieval, sampling, smoothing, wind
-from dropjax import retrieval as ret
+from dropjax import composite, constants as C, fall, sampling, smoothing, wind
+from dropjax import experiment_retrieval as ret
 
 f = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
 
@@ -18,11 +18,11 @@ def test_backward_difference_of_a_quadratic():
 
 
 def test_conventional_vertical_wind_exact_in_uniform_updraft():
-    vt = C.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, C.CD_POINT)
+    vt = float(fall.terminal_speed(C.MASS, C.RHO_TUNNEL, C.AREA, C.CD_POINT))
     tr = run("point", wind.UniformWind(f([5.0, 0.0, 2.0])), n_save=81,
              rel=release(z=1500.0, vz_offset=-vt))
     s = sampling.sample(tr)
-    w = retrieval.vertical("conventional", s.vz, s.az, s.cd, C.MASS, C.RHO_TUNNEL, C.AREA, C.G)
+    w = ret.vertical("conventional", s.vz, s.az, s.cd, C.MASS, C.RHO_TUNNEL, C.AREA, C.G)
     np.testing.assert_allclose(np.asarray(w)[np.asarray(s.valid)], 2.0, atol=1e-4)
 
 
@@ -31,8 +31,8 @@ def test_wind_finding_corrects_the_lag_in_shear():
     s = sampling.sample(tr)
     ok = np.asarray(s.valid) & (np.asarray(s.t) > 5) & (np.asarray(s.z) > 20)
     err = {}
-    for m in retrieval.HORIZONTAL:
-        u = retrieval.horizontal(m, s.vx, s.ax, s.vz, s.az, C.G)
+    for m in ret.HORIZONTAL:
+        u = ret.horizontal(m, s.vx, s.ax, s.vz, s.az, C.G)
         err[m] = np.sqrt(np.mean((np.asarray(u - s.u)[ok]) ** 2))
     # the raw sonde lags the sheared wind by about |w_s|/g * du/dt; wind finding removes it
     assert err["find1"] < 0.2 * err["raw"]
@@ -51,8 +51,8 @@ def test_eq19_uses_vertical_acceleration():
     s = sampling.sample(tr)
     ok = np.asarray(s.valid) & (np.asarray(s.t) > 3)
     rms = {}
-    for m in retrieval.VERTICAL:
-        w = retrieval.vertical(m, s.vz, s.az, s.cd, C.MASS, C.RHO_TUNNEL, C.AREA, C.G)
+    for m in ret.VERTICAL:
+        w = ret.vertical(m, s.vz, s.az, s.cd, C.MASS, C.RHO_TUNNEL, C.AREA, C.G)
         rms[m] = np.sqrt(np.mean(np.asarray(w - s.w)[ok] ** 2))
     assert rms["eq19"] < 0.3 * rms["conventional"]
 

@@ -60,7 +60,7 @@ class _Timer(dict):
 
 def check_pipeline_options(cfg) -> None:
     """Retrieval options that the run cannot serve, refused before any expensive work."""
-    from dropjax import retrieval as ret
+    from dropjax import experiment_retrieval as ret
     from dropjax.simconfig import ConfigError
 
     errs = []

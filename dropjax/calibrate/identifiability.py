@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import aero as aero_mod
-from .objective import Problem, Spec, residuals_and_jacobian, simulate
+from .ensemble import simulate
+from .objective import Problem, Spec, residuals_and_jacobian
 from .targets import prior_terms
 
 

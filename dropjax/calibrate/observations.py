@@ -12,6 +12,8 @@ import dataclasses
 
 import numpy as np
 
+from .ensemble import simulate
+
 
 class CalibrationError(ValueError):
     """A calibration input or setting that cannot give a meaningful fit."""
@@ -60,7 +62,6 @@ def _first_bad(mask: np.ndarray) -> str:
     return f"first at index {int(idx[0])}"
 
 
-# Over 80 lines: every check of the observations, each naming its field and value.
 def make_observations(t, pos, vel, release_times, valid=None, sigma_pos: float = 1.0,
                       sigma_vel: float = 0.2) -> Observations:
     """Validate observation arrays and build `Observations`.
@@ -77,12 +78,22 @@ def make_observations(t, pos, vel, release_times, valid=None, sigma_pos: float =
     samples, mismatched shapes, non-positive errors, or a fall that is not a fall
     (wrong units: positions not in m, velocities not in m/s).
     """
-    # one check after the other, each naming the field and value (~85 lines: a list of
-    # independent checks reads best straight down)
+    # one check after the other, each naming the field and value: shapes, then values,
+    # then units (a list of independent checks reads best straight down)
     t = np.asarray(t, dtype=float)
     pos = np.asarray(pos, dtype=float)
     vel = np.asarray(vel, dtype=float)
     rt = np.atleast_1d(np.asarray(release_times, dtype=float))
+    valid = _checked_shapes(t, pos, vel, rt, valid)
+    _check_values(t, pos, vel, rt, valid, sigma_pos, sigma_vel)
+    _check_units(t, pos, vel, valid)
+    return Observations(t=t, pos=np.where(valid[..., None], pos, 0.0),
+                        vel=np.where(valid[..., None], vel, 0.0), valid=valid, release_times=rt,
+                        sigma_pos=float(sigma_pos), sigma_vel=float(sigma_vel))
+
+
+def _checked_shapes(t, pos, vel, rt, valid) -> np.ndarray:
+    """The shapes of `make_observations`' arrays checked; returns `valid` as a bool array."""
     if t.ndim != 1 or t.size < 2:
         raise ObservationError(f"observations: t must be 1-D with >= 2 samples, has shape "
                                f"{t.shape}")
@@ -102,6 +113,12 @@ def make_observations(t, pos, vel, release_times, valid=None, sigma_pos: float =
     valid = np.ones((n, s), bool) if valid is None else np.asarray(valid, dtype=bool)
     if valid.shape != (n, s):
         raise ObservationError(f"observations: valid has shape {valid.shape}, expected {(n, s)}")
+    return valid
+
+
+def _check_values(t, pos, vel, rt, valid, sigma_pos, sigma_vel) -> None:
+    """Finite, increasing times from 0; finite release times; positive errors; no NaN in a
+    valid sample."""
     if not np.isfinite(t).all():
         raise ObservationError(f"observations: t has {int((~np.isfinite(t)).sum())} NaN/inf values "
                                f"({_first_bad(~np.isfinite(t))})")
@@ -128,7 +145,11 @@ def make_observations(t, pos, vel, release_times, valid=None, sigma_pos: float =
             if bad.any():
                 raise ObservationError(f"observations: {nm} has {int(bad.sum())} NaN values "
                                        f"({_first_bad(bad)})")
-    # units: a sonde falls a few to tens of m/s; its height is metres above ground
+
+
+def _check_units(t, pos, vel, valid) -> None:
+    """A fall in m and m/s: a sonde falls a few to tens of m/s; its height is metres above
+    ground; heights and vertical velocities agree on the fall rate."""
     vz = vel[..., 2][valid]
     med = float(np.median(vz))
     if not (-100.0 < med < -1.0):
@@ -146,9 +167,6 @@ def make_observations(t, pos, vel, release_times, valid=None, sigma_pos: float =
         raise ObservationError(f"observations: heights change at {rate:.4g} m/s but vz says "
                                f"{med:.4g} m/s: positions and velocities are in inconsistent "
                                "units")
-    return Observations(t=t, pos=np.where(valid[..., None], pos, 0.0),
-                        vel=np.where(valid[..., None], vel, 0.0), valid=valid, release_times=rt,
-                        sigma_pos=float(sigma_pos), sigma_vel=float(sigma_vel))
 
 
 _UNITS = {"m": {"m", "meter", "meters", "metre", "metres"},
@@ -231,8 +249,6 @@ def synthetic_observations(sim, params_true, sigma_pos: float, sigma_vel: float,
 
     **Returns:** `(Observations, Trajectory)` (the noiseless true trajectory too).
     """
-    from .objective import simulate  # objective imports this module
-
     rt = sim.release_times if release_times is None else release_times
     tr = simulate(sim.model, params_true, sim.wind, rt, sim.release, sim.dt, sim.n_inner,
                   sim.n_save, sim.interp)

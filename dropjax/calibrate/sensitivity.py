@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .objective import simulate
+from .ensemble import simulate
 from .observations import CalibrationError
 
 

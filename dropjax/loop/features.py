@@ -8,8 +8,10 @@ attributes) and bookkeeping: the sonde index, the within-sonde block (for fittin
 parameters on one half of a held-out sonde and scoring them on the other) and contiguous
 segments (for the noise model).
 
-A sample is usable when p, T, vz and a height are finite, ``t >= t_min_s`` and the sonde falls
-faster than ``min_fall_speed`` (which drops the splash and the last samples on the surface).
+A sample is usable when p, T, vz and a height are finite, ``t >= t_min_s`` and it is a free
+fall by the one selector of measured falls (``sounding.free_fall_mask``: after
+``skip_record_start_s`` of the vz record, faster than ``min_fall_speed``, which drops the splash
+and the last samples on the surface).
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ from ..atmosphere import (
 )
 from ..constants import G
 from ..fall import chute_diameter
+from ..sounding import free_fall_mask
 
 __all__ = [
     "GROUP_KEYS",
@@ -275,18 +278,13 @@ def sonde_samples(ds, settings: FeatureSettings = FeatureSettings()) -> dict[str
     z = np.where(np.isfinite(z), z, zg)
     rh = np.asarray(ds["rh"].values, dtype=np.float64)
     rh = np.clip(np.where(np.isfinite(rh), rh, 0.0), 0.0, 1.0)  # no RH (top): dry
-    ok = np.isfinite(vz) & np.isfinite(p) & np.isfinite(T) & np.isfinite(z) & (p > 0) & (T > 100)
     # the derivative uses every finite vz (before the other cuts)
     okv = np.isfinite(vz)
     az = np.full(t.shape, np.nan)
     az[okv] = smoothed_derivative(t[okv], vz[okv], settings.accel_window_s)
-    ok &= np.isfinite(az)
-    ok &= t >= settings.t_min_s
-    if settings.skip_record_start_s > 0 and okv.any():
-        ok &= t >= t[okv][0] + settings.skip_record_start_s
-    ok &= -vz > settings.min_fall_speed
-    if int(a.get("partial_fall", 0) or 0):
-        ok &= t >= float(a.get("valid_from_time", -np.inf))
+    usable = (np.isfinite(p) & np.isfinite(T) & np.isfinite(z) & (p > 0) & (T > 100)
+              & np.isfinite(az) & (t >= settings.t_min_s))
+    ok = free_fall_mask(t, vz, a, settings.skip_record_start_s, settings.min_fall_speed, usable)
     idx = np.flatnonzero(ok)
     if settings.thin > 1:
         idx = idx[:: settings.thin]

@@ -38,7 +38,8 @@ import numpy as np
 from .. import fall
 from ..atmosphere import R_DRY_ASPEN_QC, rho_dry, rho_moist, sutherland_mu
 from ..constants import G
-from ..sounding import fall_model_settings, heights
+from ..sounding import fall_model_settings, free_fall_mask, heights
+from ..windfinding import find1, find2
 from . import uncertainty as unc
 from .derivatives import derivative_noise_gain, smooth_and_derivative
 
@@ -167,22 +168,64 @@ def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
     z, p, T = heights(ds), _col(ds, "p"), _col(ds, "T")
     vz = fall_velocity(ds, st.fall_source, st.period_s, st.max_gap_s, st.r_dry, st.g)
     rh = np.clip(np.where(np.isfinite(_col(ds, "rh")), _col(ds, "rh"), 0.0), 0.0, 1.0)
-    okv = np.isfinite(vz)
-    if not okv.any():
+    if not np.isfinite(vz).any():
         raise RetrievalError(src, f"vz: no finite fall speed from fall_source={st.fall_source}"
                              + (" (the file has no pressure record)" if st.fall_source ==
                                 "hydrostatic" else ""), "all_nan")
-    vz_smooth, az_all = smooth_and_derivative(t, vz, st.period_s, st.max_gap_s)
-    ok = okv & np.isfinite(z) & np.isfinite(p) & np.isfinite(T) & (p > 0) & (T > 0)
-    ok &= t >= t[okv][0] + st.skip_start_s
-    ok &= -vz > st.min_fall_speed
-    if int(a.get("partial_fall", 0) or 0):
-        ok &= t >= float(a.get("valid_from_time", -np.inf))
+    ok = free_fall_mask(t, vz, a, st.skip_start_s, st.min_fall_speed,
+                        usable=np.isfinite(z) & np.isfinite(p) & np.isfinite(T) & (p > 0) & (T > 0))
     if ok.sum() < st.min_samples:
         raise RetrievalError(src, f"{int(ok.sum())} usable samples (finite z, p, T, vz; "
                                   f"{st.skip_start_s:g} s after the first vz; falling faster "
                                   f"than {st.min_fall_speed:g} m/s) < {st.min_samples}",
                              "too_few_samples")
+    vz, az_all, ok, noise = _noise_and_spikes(t, vz, ok, st)
+    sig_vz = noise["vz_sigma_ms"]
+    i = np.flatnonzero(ok)
+    t, z, p, T, vz, rh, az = t[i], z[i], p[i], T[i], vz[i], rh[i], az_all[i]
+    spacing = float(np.median(np.diff(t))) if t.size > 1 else 0.5
+    if not np.isfinite(noise["vz_noise_corr_s"]):
+        noise["vz_noise_corr_s"] = spacing
+    rho_d = rho_dry(p, T, st.r_dry)
+    rho = rho_d if st.humidity == "dry" else rho_moist(p, T, rh)
+    sig_lrho = np.sqrt((st.p_sigma_pa / p) ** 2 + (st.t_sigma_k / T) ** 2)
+    out = {"t": t, "z": z, "p": p, "T": T, "rh": rh, "rho": rho, "vz": vz, "az": az,
+           "w_aspen_file": _col(ds, "w_aspen")[i]}
+    for k in ("lat", "lon", "u", "v"):
+        out[f"{k}_file"] = _col(ds, k)[i]
+    out["z_geopotential"] = _col(ds, "z_geopotential")[i]
+    out["z_gps"] = _col(ds, "z")[i]
+    # conventional: ASPEN's own law and density
+    v_conv = fall.terminal_speed(m, rho_d, area, cd, st.g)
+    out["w_conventional"] = vz + v_conv
+    out["dV_dlogcd_conventional"] = -0.5 * v_conv
+    _parts(out, "conventional", np.full(t.shape, sig_vz), np.zeros(t.shape),
+           0.5 * v_conv * scatter_sd_log_cd, 0.5 * v_conv * sig_lrho)
+    sig_az = sig_vz * derivative_noise_gain(st.period_s, spacing)
+    _eq19_winds(out, (m, rho, area, cd, sutherland_mu(T)), law, cov, sig_vz, sig_az, sig_lrho,
+                scatter_sd_log_cd, st)
+    methods_u = _horizontal(ds, i, t, vz, az, out["w_eq19"], st, out)
+    info = {"source_file": src, "sonde_id": str(a.get("sonde_id", "")),
+            "launch_time": str(a.get("launch_time", "")),
+            "sonde_type": str(a.get("sonde_type", "")), "file_kind":
+            str(a.get("file_kind", "")), "mass_kg": m, "chute_area_m2": area, "drag_coef": cd,
+            "n_samples": int(t.size), "z_top_m": float(np.max(z)), "z_bottom_m": float(np.min(z)),
+            "horizontal_methods": methods_u, "drag_law": law.as_dict(),
+            "fall_source": st.fall_source, **noise,
+            "spacing_s": spacing, "sigma_az_ms2": sig_az,
+            "scatter_sd_log_cd": float(scatter_sd_log_cd),
+            "density_sigma": {"p_pa": st.p_sigma_pa, "t_k": st.t_sigma_k}}
+    out["info"] = info
+    return out
+
+
+def _noise_and_spikes(t, vz, ok, st: RetrieveSettings):
+    """The fall speed's white noise (estimated about its spline, or the setting), with the GPS
+    velocity spikes left out. **Returns:** `(vz, az, ok, noise)`: vz with spikes NaN, z'' from
+    its spline, `ok` without the spikes, and the `info` entries `vz_sigma_ms`,
+    `vz_sigma_source`, `vz_noise_corr_s` (NaN: the caller takes the sample spacing),
+    `n_spikes_removed`."""
+    vz_smooth, az_all = smooth_and_derivative(t, vz, st.period_s, st.max_gap_s)
     if st.vz_sigma_ms is None:
         sig_vz, corr_s = unc.estimate_noise(t, vz - vz_smooth, st.period_s, use=ok)
         noise_source = "estimated from this file's vz residual about its spline"
@@ -198,34 +241,22 @@ def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
         if n_spikes:
             vz = np.where(spike, np.nan, vz)
             vz_smooth, az_all = smooth_and_derivative(t, vz, st.period_s, st.max_gap_s)
-            ok &= ~spike
+            ok = ok & ~spike
             if st.vz_sigma_ms is None:   # the spikes had pulled the spline off their neighbours
                 sig_vz, corr_s = unc.estimate_noise(t, vz - vz_smooth, st.period_s, use=ok)
-    i = np.flatnonzero(ok)
-    t, z, p, T, vz, rh, az = t[i], z[i], p[i], T[i], vz[i], rh[i], az_all[i]
-    spacing = float(np.median(np.diff(t))) if t.size > 1 else 0.5
-    if not np.isfinite(corr_s):
-        corr_s = spacing
-    rho_d = rho_dry(p, T, st.r_dry)
-    rho = rho_d if st.humidity == "dry" else rho_moist(p, T, rh)
-    mu = sutherland_mu(T)
-    sig_lrho = np.sqrt((st.p_sigma_pa / p) ** 2 + (st.t_sigma_k / T) ** 2)
-    out = {"t": t, "z": z, "p": p, "T": T, "rh": rh, "rho": rho, "vz": vz, "az": az,
-           "w_aspen_file": _col(ds, "w_aspen")[i]}
-    for k in ("lat", "lon", "u", "v"):
-        out[f"{k}_file"] = _col(ds, k)[i]
-    out["z_geopotential"] = _col(ds, "z_geopotential")[i]
-    out["z_gps"] = _col(ds, "z")[i]
-    # conventional: ASPEN's own law and density
-    v_conv = fall.terminal_speed(m, rho_d, area, cd, st.g)
-    out["w_conventional"] = vz + v_conv
-    out["dV_dlogcd_conventional"] = -0.5 * v_conv
-    _parts(out, "conventional", np.full(t.shape, sig_vz), np.zeros(t.shape),
-           0.5 * v_conv * scatter_sd_log_cd, 0.5 * v_conv * sig_lrho)
+    return vz, az_all, ok, {"vz_sigma_ms": sig_vz, "vz_sigma_source": noise_source,
+                            "vz_noise_corr_s": corr_s, "n_spikes_removed": n_spikes}
+
+
+def _eq19_winds(out: dict, sonde, law, cov, sig_vz, sig_az, sig_lrho, scatter_sd_log_cd,
+                st: RetrieveSettings) -> None:
+    """`eq19_no_accel` and `eq19` (module docstring) with their sigma parts, into `out`;
+    `sonde` is `(mass, rho, area, cd, mu)` at the samples."""
+    m, rho, area, cd, mu = sonde
+    vz, az, t = out["vz"], out["az"], out["t"]
     cov = np.zeros((2, 2)) if cov is None else np.asarray(cov, float)
     acc_ok = np.isfinite(az)
     geff = fall.effective_gravity(st.g, np.where(acc_ok, az, 0.0), st.g_eff_min)
-    sig_az = sig_vz * derivative_noise_gain(st.period_s, spacing)
     for name, g_used in (("eq19_no_accel", np.full(t.shape, st.g)), ("eq19", geff)):
         V, jt, dg, dlr = _fall_speed_and_grad(m, rho, area, cd, mu, g_used, law)
         w = vz + V
@@ -238,21 +269,6 @@ def retrieve_sonde(ds, law: fall.DragLaw, cov=None,
         out[f"dV_dlogcd_{name}"] = dv_dlogcd
         _parts(out, name, noise, np.sqrt(law_var), np.abs(dv_dlogcd) * scatter_sd_log_cd,
                np.abs(dlr) * sig_lrho)
-    methods_u = _horizontal(ds, i, t, vz, az, out["w_eq19"], st, out)
-    info = {"source_file": src, "sonde_id": str(a.get("sonde_id", "")),
-            "launch_time": str(a.get("launch_time", "")),
-            "sonde_type": str(a.get("sonde_type", "")), "file_kind":
-            str(a.get("file_kind", "")), "mass_kg": m, "chute_area_m2": area, "drag_coef": cd,
-            "n_samples": int(t.size), "z_top_m": float(np.max(z)), "z_bottom_m": float(np.min(z)),
-            "horizontal_methods": methods_u, "drag_law": law.as_dict(),
-            "fall_source": st.fall_source, "vz_sigma_ms": sig_vz,
-            "vz_sigma_source": noise_source, "vz_noise_corr_s": corr_s,
-            "n_spikes_removed": n_spikes,
-            "spacing_s": spacing, "sigma_az_ms2": sig_az,
-            "scatter_sd_log_cd": float(scatter_sd_log_cd),
-            "density_sigma": {"p_pa": st.p_sigma_pa, "t_k": st.t_sigma_k}}
-    out["info"] = info
-    return out
 
 
 def _parts(out: dict, name: str, noise, law, scatter, density) -> None:
@@ -276,8 +292,9 @@ def _horizontal(ds, i, t, vz, az, w, st: RetrieveSettings, out: dict) -> list[st
             _, acc_all = smooth_and_derivative(t_all, vel_all, st.period_s, st.max_gap_s)
             vel, acc = vel_all[i], acc_all[i]
             out[f"{comp}_raw"] = vel
-            out[f"{comp}_find1"] = vel - acc * vz / st.g
-            out[f"{comp}_find2"] = vel + acc * (np.where(np.isfinite(w), w, 0.0) - vz) / (
-                fall.effective_gravity(st.g, np.where(np.isfinite(az), az, 0.0), st.g_eff_min))
+            out[f"{comp}_find1"] = find1(vel, acc, vz, st.g)
+            out[f"{comp}_find2"] = find2(vel, acc, vz, np.where(np.isfinite(az), az, 0.0), st.g,
+                                         w=np.where(np.isfinite(w), w, 0.0),
+                                         g_eff_min=st.g_eff_min)
         methods += ["raw", "find1", "find2"]
     return methods

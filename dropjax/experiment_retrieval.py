@@ -1,6 +1,9 @@
-"""Wind retrievals from sonde motion (NOTES section 6; Li & Miller 2013 Section 4).
+"""The paper experiment's wind retrievals from simulated sonde motion (NOTES section 6; Li &
+Miller 2013 Section 4). Named apart from `dropjax.retrieve` (measured sondes, with
+uncertainty): here w is unknown to the horizontal retrieval and CD is the simulator's.
 
-Horizontal wind finding, from the planar model linearised for |u - x'| << |w - z'|:
+Horizontal wind finding (`windfinding`, shared with the measured-sonde retrieval), from the
+planar model linearised for |u - x'| << |w - z'|:
 
 - `raw`:   u = x'
 - `find1`: u = x' - x'' z' / g                  (Hock & Franklin 1999)
@@ -20,6 +23,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import fall
+from .windfinding import find1, find2
 
 HORIZONTAL = ("raw", "find1", "find2")
 VERTICAL = ("conventional", "eq19")
@@ -31,9 +35,9 @@ def horizontal(method: str, vel, acc, vz, az, g):
     if method == "raw":
         return vel
     if method == "find1":
-        return vel - acc * vz / g
+        return find1(vel, acc, vz, g)
     if method == "find2":
-        return vel + acc * (0.0 - vz) / (az + g)
+        return find2(vel, acc, vz, az, g, w=0.0)
     raise ValueError(f"retrieval = {method!r}: choose one of {HORIZONTAL}")
 
 
