@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..least_squares import Damping, levenberg_marquardt
 from .objective import Problem, Spec, loss, residuals_and_jacobian
 from .observations import CalibrationError
 from .targets import prior_terms
@@ -229,11 +230,12 @@ def _run_optax(prob, spec, u0, settings, mon, evaluate):
 
 
 def _run_gauss_newton(prob, spec, u0, settings, mon, evaluate):
-    """Levenberg-Marquardt in u = log CD on r(exp(u)) and the prior (Marquardt scaling).
+    """`least_squares.levenberg_marquardt` in u = log CD on r(exp(u)) and the prior (Marquardt
+    scaling).
 
     Each iteration: r and J = dr/dc at c = exp(u) (one forward-mode Jacobian), the
     Gauss-Newton system (J_u^T J_u + P_u + mu diag) du = -g_u, a step accepted when
-    the loss decreases (mu /= 3) or retried with mu *= 4. The step norm in posterior
+    the loss does not increase (mu /= 3) or retried with mu *= 4. The step norm in posterior
     standard deviations, sqrt(du^T H_u du), is the convergence measure (`gtol`)."""
     n_valid = float(prob.n_valid)
     t0 = time.perf_counter()
@@ -241,48 +243,39 @@ def _run_gauss_newton(prob, spec, u0, settings, mon, evaluate):
     evaluate.lower(u0, prob).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    u = np.asarray(u0, float).reshape(-1)
-    mu = 1e-3
     shape = np.shape(u0)
     dtype = jnp.result_type(prob.dt)
     to_j = lambda x: jnp.asarray(x.reshape(shape), dtype)  # noqa: E731
-    for it in range(settings.max_iter):
+
+    def linearize(u):
         c = np.exp(u)
         r, jac = residuals_and_jacobian(to_j(c), prob, spec)
         r = np.asarray(r, float)
         jac = np.asarray(jac, float).reshape(r.size, -1)
         vp, gp, hp = prior_terms(spec.target, c)
-        nll = 0.5 * float(r @ r) + vp
-        value = nll / n_valid
         # chain rule to log space: dc/du = c
-        g = (jac.T @ r + gp) * c
-        h = (jac.T @ jac + hp) * np.outer(c, c)
-        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(h))):
-            mon(it, u.reshape(shape), math.nan, math.nan)
-            return None, compile_s, time.perf_counter() - t0
-        dmat = np.diag(np.maximum(np.diag(h), 1e-12 * max(np.diag(h).max(), 1e-300)))
-        accepted = False
-        for _ in range(settings.max_linesearch_steps):
-            try:
-                du = -np.linalg.solve(h + mu * dmat, g)
-            except np.linalg.LinAlgError:
-                mu *= 4.0
-                continue
-            trial = float(evaluate(to_j(u + du), prob))
-            if math.isfinite(trial) and trial <= value:
-                accepted = True
-                break
-            mu *= 4.0
-        step_std = float(np.sqrt(max(du @ h @ du, 0.0))) if accepted else 0.0
-        stop = mon(it, u.reshape(shape), value, step_std if accepted else 0.0)
-        if stop or not accepted:
-            if not accepted and not stop:
-                mon.status = "converged"
-                mon.message = (f"no decreasing step after {settings.max_linesearch_steps} damping "
-                               "increases (at the minimum to rounding)")
-            return (None if mon.status == "diverged" else u.reshape(shape)), compile_s, \
-                time.perf_counter() - t0
-        u = u + du
-        mu = max(mu / 3.0, 1e-9)
-    return u.reshape(shape), compile_s, time.perf_counter() - t0
+        return (0.5 * float(r @ r) + vp) / n_valid, (jac.T @ r + gp) * c, \
+            (jac.T @ jac + hp) * np.outer(c, c)
 
+    stopped_at = {}
+
+    def stop(it, u, value, un, vn, du, h):
+        stopped_at["u"] = u   # the monitor's stop keeps the iterate before the step
+        return mon(it, u.reshape(shape), value, float(np.sqrt(max(du @ h @ du, 0.0))))
+
+    damping = Damping(mu0=1e-3, up=4.0, down=3.0, mu_min=1e-9, mu_max=math.inf,
+                      max_tries=settings.max_linesearch_steps, accept_equal=True)
+    res = levenberg_marquardt(linearize, lambda u: float(evaluate(to_j(u), prob)),
+                              np.asarray(u0, float).reshape(-1), math.inf, damping=damping,
+                              max_iter=settings.max_iter, stop=stop)
+    elapsed = time.perf_counter() - t0
+    it = res.iterations - 1
+    if res.reason == "nonfinite":
+        mon(it, res.x.reshape(shape), math.nan, math.nan)
+        return None, compile_s, elapsed
+    if res.reason == "no_decrease" and not mon(it, res.x.reshape(shape), res.value, 0.0):
+        mon.status = "converged"
+        mon.message = (f"no decreasing step after {settings.max_linesearch_steps} damping "
+                       "increases (at the minimum to rounding)")
+    u = stopped_at["u"] if res.reason == "stop" else res.x
+    return (None if mon.status == "diverged" else u.reshape(shape)), compile_s, elapsed

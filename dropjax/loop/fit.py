@@ -1,8 +1,8 @@
 """Fitting a model to samples, and its prediction for held-out sondes.
 
 Shared parameters (fitted on the fitting sondes, used unchanged on held-out ones) are fitted by
-least squares with a small projected Levenberg-Marquardt (:func:`levenberg_marquardt`: bounded
-by clipping and an active set, forward-difference Jacobian); the ones that enter linearly (the
+least squares with the project's one Levenberg-Marquardt (``dropjax.least_squares``: bounded
+by clipping and an active set; here with a forward-difference Jacobian); the ones that enter linearly (the
 layer w of ``vertical_air_motion``) are projected out first (variable projection), so it runs
 over the few (at most ~4) nonlinear parameters. Local (per-sonde) parameters are linear given
 the shared ones and are solved in closed form; the two alternate (backfitting, a few rounds).
@@ -21,11 +21,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..least_squares import Damping, clustered_covariance, forward_jacobian, levenberg_marquardt
 from .effects import EFFECTS, Model, fit_noise, predict, predict_parts, sonde_factor
 from .features import FallSamples
 
-__all__ = ["fit_local", "fit_model", "fit_shared", "levenberg_marquardt", "predict_heldout",
-           "forward_jacobian", "robust_scale", "shared_covariance"]
+__all__ = ["fit_local", "fit_model", "fit_shared", "predict_heldout", "robust_scale",
+           "shared_covariance"]
+
+#: The loop's damping schedule (the one it has always had: x5 / 5, mu in [1e-12, 1e10]).
+DAMPING = Damping(mu0=1e-3, up=5.0, down=5.0, mu_min=1e-12, mu_max=1e10)
 
 
 # --------------------------------------------------------------------------- shared fit
@@ -90,15 +94,8 @@ def shared_covariance(model: Model, S: FallSamples, shared_only_resid=None):
     J = forward_jacobian(fun, x, r)
     set_x(x)
     r_data = r[:S.n] if shared_only_resid is None else -np.asarray(shared_only_resid, float)
-    bread = np.linalg.pinv(J.T @ J)
-    meat = np.zeros((x.size, x.size))
-    slices = S.sonde_slices()
-    for idx in slices.values():
-        ok = idx[np.isfinite(r_data[idx])]
-        g = J[ok].T @ r_data[ok]
-        meat += np.outer(g, g)
-    G = len(slices)
-    cov = bread @ meat @ bread * (G / (G - 1) if G > 1 else 1.0)
+    cov = clustered_covariance(J[:S.n], r_data, S.sonde_slices().values(), dof=1,
+                               bread_jacobian=J)
     return names, cov
 
 
@@ -138,7 +135,7 @@ def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
         j += len(names)
     best_x, best_cost = None, np.inf
     for xs in starts:
-        x, cost = levenberg_marquardt(fun, xs, lo, hi, max_iter=max_nfev)
+        x, cost = _bounded_fit(fun, xs, lo, hi, max_iter=max_nfev)
         if cost < best_cost:
             best_x, best_cost = x, cost
     set_x(best_x)
@@ -146,22 +143,9 @@ def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
     return model
 
 
-def forward_jacobian(fun, x, r, hi=None) -> np.ndarray:
-    """Forward-difference Jacobian of `fun` at `x` (`r` = fun(x)), steps 1e-6 max(1, |x_j|),
-    taken backwards where a step would cross the upper bound `hi`."""
-    J = np.empty((r.size, x.size))
-    for j in range(x.size):
-        h = 1e-6 * max(1.0, abs(x[j]))
-        xj = x.copy()
-        if hi is not None and xj[j] + h > hi[j]:
-            h = -h
-        xj[j] += h
-        J[:, j] = (fun(xj) - r) / h
-    return J
-
-
-def levenberg_marquardt(fun, x0, lo, hi, max_iter: int = 100, rtol: float = 1e-8):
-    """A small projected Levenberg-Marquardt for a few parameters over many residuals.
+def _bounded_fit(fun, x0, lo, hi, max_iter: int = 100, rtol: float = 1e-8):
+    """`least_squares.levenberg_marquardt` on the residual `fun`, bounded, with a
+    forward-difference Jacobian: a few parameters over many residuals.
 
     **Arguments:**
 
@@ -176,42 +160,26 @@ def levenberg_marquardt(fun, x0, lo, hi, max_iter: int = 100, rtol: float = 1e-8
     Jacobian dominates when there are 1-5 parameters and 10^4-10^5 residuals.
     """
     x = np.clip(np.asarray(x0, float), lo, hi)
-    r = fun(x)
-    cost = float(r @ r)
-    mu = 1e-3
-    p = x.size
-    for _ in range(max_iter):
-        J = forward_jacobian(fun, x, r, hi)
-        g = J.T @ r
-        # active set: a parameter on a bound whose descent direction points outwards is held
-        free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
-        if not free.any():
-            break
-        H = (J.T @ J)[np.ix_(free, free)]
-        gf = g[free]
-        d = np.diag(H).copy() + 1e-12
-        improved = False
-        while mu < 1e10:
-            try:
-                step = np.zeros(p)
-                step[free] = np.linalg.solve(H + mu * np.diag(d), -gf)
-            except np.linalg.LinAlgError:
-                mu *= 10.0
-                continue
-            xn = np.clip(x + step, lo, hi)
-            rn = fun(xn)
-            cn = float(rn @ rn)
-            if np.isfinite(cn) and cn < cost:
-                improved = True
-                rel = (cost - cn) / max(cost, 1e-300)
-                x, r, cost = xn, rn, cn
-                mu = max(mu / 5.0, 1e-12)
-                break
-            mu *= 5.0
-        if not improved or rel < rtol or np.max(np.abs(step)) < 1e-10:
-            break
-    fun(x)  # leave the model at x
-    return x, cost
+    cur = {"r": fun(x)}
+    pending = {}
+
+    def trial(xn):
+        pending["r"] = fun(xn)
+        return float(pending["r"] @ pending["r"])
+
+    def linearize(xx):
+        J = forward_jacobian(fun, xx, cur["r"], hi)
+        return None, J.T @ cur["r"], J.T @ J
+
+    def stop(it, xx, value, xn, vn, step, H):
+        cur["r"] = pending["r"]   # the accepted trial's residual is the new point's
+        rel = (value - vn) / max(value, 1e-300)
+        return rel < rtol or np.max(np.abs(step)) < 1e-10
+
+    res = levenberg_marquardt(linearize, trial, x, float(cur["r"] @ cur["r"]), damping=DAMPING,
+                              max_iter=max_iter, lo=lo, hi=hi, stop=stop)
+    fun(res.x)  # leave the model at x
+    return res.x, res.value
 
 
 # --------------------------------------------------------------------------- local fit

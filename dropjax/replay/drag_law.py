@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import fall as fall_mod
+from ..least_squares import clustered_covariance
 from ..sounding import FallSettings
 from .batch import build_batch
 from .fit import fit_drag_law
@@ -105,10 +106,7 @@ def closed_form_fit(batch, *, re_ref: float = fall_mod.RE_REF, reynolds: bool = 
     r = sol.fun
     S = batch.n
     p = x0.size
-    H = J.T @ J
-    g = np.stack([J[c["s"] == s].T @ r[c["s"] == s] for s in range(S)])
-    Hi = np.linalg.pinv(H)
-    cov_p = Hi @ (g.T @ g) @ Hi * S / max(S - p, 1)
+    cov_p = clustered_covariance(J, r, [np.flatnonzero(c["s"] == s) for s in range(S)], dof=p)
     cov = np.zeros((2, 2))
     cov[:p, :p] = cov_p
     jac = np.diag([float(np.exp(sol.x[0])), 1.0])

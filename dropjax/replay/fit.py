@@ -9,7 +9,8 @@ the measurements), weighting each sonde equally:
     L(theta) = (1 / S) sum_s (1 / N_s) sum_k m_sk (vz_meas_s(z_sk) - vz_sk)^2 + prior,
 
 with m_sk masking samples after landing or outside the measured span. Minimised by
-Levenberg-Marquardt on the Jacobian from `jax.jacfwd` (`method='gauss_newton'`, the default: two
+the project's one Levenberg-Marquardt (`dropjax.least_squares`) on the Jacobian from
+`jax.jacfwd` (`method='gauss_newton'`, the default: two
 parameters, two tangents, converged in a handful of forward passes) or by SciPy's L-BFGS-B with
 the exact gradient from `jax.value_and_grad` (`method='lbfgs'`, reverse mode with
 `jax.checkpoint` per saved sample: the choice with per-sonde factors, n + 2 parameters). The
@@ -31,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import fall as fall_mod
+from ..least_squares import Damping, clustered_covariance, levenberg_marquardt
 from .batch import ReplayBatch, fly
 
 __all__ = ["MeasuredProfiles", "measured_profiles", "replay_residuals", "replay_loss",
@@ -233,8 +235,14 @@ def _weighted(theta, batch, meas, kw, log_q=None):
     return r * jnp.sqrt(w)
 
 
+#: The replay fit's damping schedule (the one it has always had: x10 / 10, mu in [1e-7, 1e8],
+#: a step that does not raise the loss accepted).
+DAMPING = Damping(mu0=1e-3, up=10.0, down=10.0, mu_min=1e-7, mu_max=1e8, accept_equal=True)
+
+
 def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -> DragLawFit:
-    """Levenberg-Marquardt on (ln cd_scale, beta) with the forward-mode Jacobian."""
+    """`least_squares.levenberg_marquardt` on (ln cd_scale, beta) with the forward-mode
+    Jacobian."""
     t0 = time.perf_counter()
     meas = measured_profiles(batch)
     dt = batch.params.mass.dtype
@@ -251,48 +259,53 @@ def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -
     r, J = rj_fn(th)
     t_compile = time.perf_counter() - t_c
     S = batch.n
-    loss = float(jnp.sum(r * r)) / S
-    loss0, lam, it, status, n_eval, fresh = loss, 1e-3, 0, "max_iter", 1, True
-    for it in range(1, max_iter + 1):
-        Jm = np.asarray(J, float).reshape(-1, p)
-        rv = np.asarray(r, float).ravel()
-        A, b = Jm.T @ Jm, -Jm.T @ rv
-        while True:
-            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), b)
-            th_new = th + jnp.asarray(step, dt)
-            r_new = res_fn(th_new)
-            n_eval += 1
-            loss_new = float(jnp.sum(r_new * r_new)) / S
-            if np.isfinite(loss_new) and loss_new <= loss:
-                break
-            lam *= 10.0
-            if lam > 1e8:
-                break
-        if lam > 1e8:
-            status = "converged" if np.max(np.abs(step)) < 1e3 * tol else "stalled"
-            break
-        th, loss, lam, fresh = th_new, loss_new, max(lam / 10.0, 1e-7), False
+    st = {"r": r, "J": J, "fresh": True, "n_eval": 1, "first": True}
+
+    def linearize(x):
+        if not st["first"]:
+            st["r"], st["J"] = rj_fn(jnp.asarray(x, dt))
+            st["n_eval"] += 1
+        st["first"], st["fresh"] = False, True
+        Jm = np.asarray(st["J"], float).reshape(-1, p)
+        rv = np.asarray(st["r"], float).ravel()
+        return None, Jm.T @ rv, Jm.T @ Jm
+
+    def trial(x):
+        r_new = res_fn(jnp.asarray(x, dt))
+        st["n_eval"] += 1
+        return float(jnp.sum(r_new * r_new)) / S
+
+    def stop(it, x, value, xn, vn, step, H):
+        st["fresh"] = False
         if progress is not None:
-            progress(it, loss, float(np.exp(th[0])), float(th[1]) if p == 2 else 0.0)
-        if np.max(np.abs(step)) < tol:
-            status = "converged"
-            break
-        r, J, fresh = *rj_fn(th), True
-        n_eval += 1
+            progress(it + 1, vn, float(np.exp(xn[0])), float(xn[1]) if p == 2 else 0.0)
+        return np.max(np.abs(step)) < tol
+
+    loss0 = float(jnp.sum(r * r)) / S
+    res = levenberg_marquardt(linearize, trial, np.asarray(th, float), loss0, damping=DAMPING,
+                              max_iter=max_iter, stop=stop)
+    status = {"stop": "converged", "max_iter": "max_iter", "nonfinite": "diverged"}.get(
+        res.reason, "converged" if res.step is not None
+        and np.max(np.abs(res.step)) < 1e3 * tol else "stalled")
     t_fit = time.perf_counter() - t_c - t_compile
+    th = jnp.asarray(res.x, dt)
     full = pad(th)
-    if not fresh:   # the last step was accepted: r, J are of the point before it
+    if not st["fresh"]:   # the last step was accepted: r, J are of the point before it
         r, J = rj_fn(th)
+        st["n_eval"] += res.reason == "max_iter"
+    else:
+        r, J = st["r"], st["J"]
     # the clustered covariance from the already compiled Jacobian program (the same numbers
     # as `_clustered_cov`, without tracing and compiling the replay's Jacobian again)
     cov = _sandwich(full, np.asarray(J, float), np.asarray(r, float), p)
+    loss = res.value
     if not np.isfinite(loss):
         status = "diverged"
     return DragLawFit(cd_scale=float(np.exp(full[0])), beta=float(full[1]), cov=cov,
-                      q=np.ones(S), loss_start=loss0, loss=loss, iterations=it, status=status,
-                      re_ref=re_ref, reynolds=reynolds,
+                      q=np.ones(S), loss_start=loss0, loss=loss, iterations=res.iterations,
+                      status=status, re_ref=re_ref, reynolds=reynolds,
                       timing_s={"compile_s": round(t_compile, 3), "fit_s": round(t_fit, 3),
-                                "evaluations": n_eval,
+                                "evaluations": st["n_eval"],
                                 "total_s": round(time.perf_counter() - t0, 3)})
 
 
@@ -315,13 +328,11 @@ def _clustered_cov(theta, log_q, batch, meas, kw, n_par: int = 2) -> np.ndarray:
 
 def _sandwich(theta, J, r, n_par: int) -> np.ndarray:
     """`_clustered_cov` from the weighted residuals `r` (n, M) and their Jacobian `J`
-    (n, M, n_par) in (ln cd_scale[, beta]) at `theta`."""
-    S = r.shape[0]
-    H = np.einsum("skp,skq->pq", J, J) / S
-    g = -np.einsum("skp,sk->sp", J, r) / S        # per-sonde score (of half the loss)
-    meat = g.T @ g
-    Hi = np.linalg.pinv(H)
-    cov = Hi @ meat @ Hi * S / max(S - n_par, 1)
+    (n, M, n_par) in (ln cd_scale[, beta]) at `theta`: `least_squares.clustered_covariance`
+    with one cluster per sonde (a row of `r`) and S / (S - p)."""
+    S, M = r.shape
+    clusters = [np.arange(s * M, (s + 1) * M) for s in range(S)]
+    cov = clustered_covariance(J.reshape(S * M, n_par), r.reshape(-1), clusters, dof=n_par)
     full = np.zeros((2, 2))
     full[:n_par, :n_par] = cov
     jac = np.diag([float(np.exp(theta[0])), 1.0])   # d(cd_scale)/d(ln cd_scale)

@@ -1,0 +1,189 @@
+"""The one damped Gauss-Newton (Levenberg-Marquardt) solver and the one sonde-clustered
+sandwich covariance of the measured-data side.
+
+Three fits use them: the loop's shared parameters (`loop.fit`: NumPy, bounded, a
+forward-difference Jacobian), the drag law through the replay (`replay.fit`: the Jacobian from
+`jax.jacfwd`) and the calibration's CD / CD(alpha) table (`calibrate.optimize`: the Jacobian
+from `jax.jacfwd`, plus the target's prior, in log CD). Each hands the solver a `linearize`
+(the gradient and Gauss-Newton matrix at a point) and a `trial` (the cost of a candidate); the
+solver owns the step, the damping and the bounds. Each fit keeps its own stopping rule (a
+tolerance on its own scale: a relative cost decrease, a step in the parameters, a step in
+posterior standard deviations) as a `stop` callback, and its own `Damping` (the schedules the
+fits had before this module, kept so that every fitted number stays as it was).
+
+Why our own and not optimistix (measured on the replay fit, docs in the report of issue 24):
+the loop's residual is NumPy with state (its effects' projections and per-sonde solves change
+with the candidate model), so it cannot be traced, and its bounds need an active set that
+optimistix's Levenberg-Marquardt does not have; the replay and table fits are 1-2 parameters
+(or 31 table knots) over 10^4-10^5 residuals, where one jitted Jacobian per iteration is the
+whole cost and a host loop of a few iterations adds nothing measurable.
+
+The covariance: with residual rows r_i, Jacobian rows J_i and clusters s (a sonde's samples:
+the residuals along one fall are correlated, the sondes are not),
+
+    cov = B (sum_s J_s' r_s r_s' J_s) B  G / max(G - dof, 1),    B = (J'J)^+,
+
+over the G clusters (`clustered_covariance`).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["Damping", "LMResult", "levenberg_marquardt", "forward_jacobian",
+           "clustered_covariance"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Damping:
+    """The damping schedule of `levenberg_marquardt`: mu starts at `mu0`, is multiplied by
+    `up` after a rejected step (or a singular system) and divided by `down` (not below
+    `mu_min`) after an accepted one. An iteration tries steps while mu <= `mu_max` and at
+    most `max_tries` times (None: no limit); a step is accepted when its cost is finite and
+    lower (`accept_equal`: or equal). The damping matrix is diag(H), floored at 1e-12 x its
+    largest entry (Marquardt's scaling)."""
+
+    mu0: float = 1e-3
+    up: float = 5.0
+    down: float = 5.0
+    mu_min: float = 1e-12
+    mu_max: float = 1e10
+    max_tries: int | None = None
+    accept_equal: bool = False
+
+
+@dataclasses.dataclass
+class LMResult:
+    """`x`, its cost `value`; `iterations` started; `reason`: 'stop' (the caller's rule),
+    'no_decrease' (no accepted step in an iteration), 'bounds' (every parameter held on a
+    bound), 'nonfinite' (a non-finite gradient or matrix at `x`) or 'max_iter'; `step` the
+    last step tried (accepted or not; None before any), `accepted` whether it was."""
+
+    x: np.ndarray
+    value: float
+    iterations: int
+    reason: str
+    step: np.ndarray | None
+    accepted: bool
+
+
+def _damping_matrix(H: np.ndarray) -> np.ndarray:
+    d = np.diag(H)
+    return np.diag(np.maximum(d, 1e-12 * max(float(d.max()) if d.size else 0.0, 1e-300)))
+
+
+def _free(x, g, lo, hi) -> np.ndarray:
+    """An active set: a parameter on a bound whose descent direction points outwards is
+    held."""
+    if lo is None:
+        return np.ones(x.size, bool)
+    return ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+
+
+def levenberg_marquardt(linearize: Callable, trial: Callable, x0, value0: float, *,
+                        damping: Damping = Damping(), max_iter: int = 100, lo=None, hi=None,
+                        stop: Callable | None = None) -> LMResult:
+    """Minimise a cost by damped Gauss-Newton steps (H + mu D) step = -g.
+
+    **Arguments:**
+
+    - `linearize(x) -> (value, g, H)`: at `x`, the cost (None: keep the trial's value that
+      accepted `x`), its gradient and Gauss-Newton matrix (for a sum of squares r'r:
+      g = J'r, H = J'J, with a factor common to both).
+    - `trial(x) -> value`: the cost at a candidate (it may set the caller's state).
+    - `x0`, `value0`: the start and its cost.
+    - `damping`: `Damping`; `max_iter`: iterations.
+    - `lo`, `hi`: bounds (None: none): steps are clipped to them and a parameter on a bound
+      whose descent direction points outwards is held (an active set).
+    - `stop(it, x, value, x_new, value_new, step, H) -> bool`: after an accepted step of
+      iteration `it` from (x, value) to (x_new, value_new); True ends the fit at x_new.
+
+    **Returns:** `LMResult`.
+    """
+    x = np.asarray(x0, float)
+    lo_a = None if lo is None else np.asarray(lo, float)
+    hi_a = None if hi is None else np.asarray(hi, float)
+    value, mu, step, accepted = float(value0), damping.mu0, None, False
+    for it in range(max_iter):
+        v, g, H = linearize(x)
+        if v is not None:
+            value = float(v)
+        g, H = np.asarray(g, float), np.asarray(H, float)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+            return LMResult(x, value, it + 1, "nonfinite", step, False)
+        free = _free(x, g, lo_a, hi_a)
+        if not free.any():
+            return LMResult(x, value, it + 1, "bounds", step, False)
+        Hf = H[np.ix_(free, free)]
+        D = _damping_matrix(Hf)
+        accepted, tries = False, 0
+        while mu <= damping.mu_max and (damping.max_tries is None or tries < damping.max_tries):
+            tries += 1
+            try:
+                sf = np.linalg.solve(Hf + mu * D, -g[free])
+            except np.linalg.LinAlgError:
+                mu *= damping.up
+                continue
+            step = np.zeros(x.size)
+            step[free] = sf
+            xn = x + step if lo_a is None else np.clip(x + step, lo_a, hi_a)
+            vn = float(trial(xn))
+            if np.isfinite(vn) and (vn < value or (damping.accept_equal and vn <= value)):
+                accepted = True
+                mu = max(mu / damping.down, damping.mu_min)
+                break
+            mu *= damping.up
+        if not accepted:
+            return LMResult(x, value, it + 1, "no_decrease", step, False)
+        done = stop is not None and stop(it, x, value, xn, vn, step, H)
+        x, value = xn, vn
+        if done:
+            return LMResult(x, value, it + 1, "stop", step, True)
+    return LMResult(x, value, max_iter, "max_iter", step, accepted)
+
+
+def forward_jacobian(fun, x, r, hi=None) -> np.ndarray:
+    """Forward-difference Jacobian of `fun` at `x` (`r` = fun(x)), steps 1e-6 max(1, |x_j|),
+    taken backwards where a step would cross the upper bound `hi`."""
+    J = np.empty((r.size, x.size))
+    for j in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[j]))
+        xj = x.copy()
+        if hi is not None and xj[j] + h > hi[j]:
+            h = -h
+        xj[j] += h
+        J[:, j] = (fun(xj) - r) / h
+    return J
+
+
+def clustered_covariance(J, r, clusters, dof: int = 1, bread_jacobian=None) -> np.ndarray:
+    """The sonde-clustered sandwich covariance of least-squares parameters (module docstring).
+
+    **Arguments:**
+
+    - `J` (N, p), `r` (N,): the Jacobian and residuals of the data rows (the scores' rows; a
+      row whose residual is not finite is left out).
+    - `clusters`: one array of row indices per cluster (a sonde).
+    - `dof`: the small-sample correction G / (G - dof) over the G clusters (1: the clusters'
+      mean score is estimated; p: the fit's p parameters too).
+    - `bread_jacobian`: the Jacobian whose J'J is the bread, when it has more rows than the
+      data (a ridge's); default `J`.
+
+    **Returns:** (p, p) covariance.
+    """
+    J = np.asarray(J, float)
+    r = np.asarray(r, float)
+    Jb = J if bread_jacobian is None else np.asarray(bread_jacobian, float)
+    bread = np.linalg.pinv(Jb.T @ Jb)
+    p = J.shape[1]
+    meat = np.zeros((p, p))
+    n_clusters = 0
+    for idx in clusters:
+        idx = np.asarray(idx)
+        ok = idx[np.isfinite(r[idx])]
+        g = J[ok].T @ r[ok]
+        meat += np.outer(g, g)
+        n_clusters += 1
+    return bread @ meat @ bread * (n_clusters / max(n_clusters - dof, 1))
