@@ -28,6 +28,16 @@ Hidden effects of :func:`synthetic_fall` (ASPEN's RD41 settings in the attribute
 ``air_density``             nothing extra: the falls follow the data's density; fit them
                             with a baseline that does not (``base_density='isa'``)
 ==========================  =============================================================
+
+Why its own fall integrators (:func:`euler_fall`, ``_fall_from_rest``) and not the simulator's
+(`dropjax.integrate`, RK4 at fine steps): this generator is the truth of the loop's scenarios
+and of the replay and calibration tests, and its records are defined by these recursions (a
+measured vz sample, the height it moves the sonde by in one 0.5 s step). Another integrator of
+the same physics gives other records: ten times finer steps of the same dynamics move the
+``vertical_acceleration`` fall by up to 0.17 m and 0.008 m/s, and the exact integral of the
+kinematic fall moves a height by up to 0.9 m (8 km falls, measured for issue 24), which would
+change every scenario number in the README. The generator is also NumPy outside jit, so the
+tests' truth does not depend on the code they test.
 """
 from __future__ import annotations
 
@@ -108,7 +118,8 @@ def ar1_series(rng: np.random.Generator, n: int, sd: float, tau_s: float, dt: fl
 
 
 def euler_fall(z0: float, dt: float, vz_at, n_max: int | None = None):
-    """The explicit fall z_{i+1} = z_i + dt vz_i from `z0` to the surface.
+    """The explicit fall z_{i+1} = z_i + dt vz_i from `z0` to the surface (the synthetic
+    record's definition, not an approximation to be refined: module docstring).
 
     **Arguments:** `z0` (m), `dt` (s), `vz_at(z, i)` (the vertical velocity at height `z`,
     step `i`; m/s, negative down), `n_max` (at most `n_max - 1` samples; default no limit).
@@ -228,7 +239,8 @@ def _terminal(z, atm, effect, prm, mass, area, cd, q=1.0):
 def _fall_from_rest(z0, dt, n_max, w_air, atm, prm, mass, area, cd):
     """Point-model dynamics in the vertical, released at rest: m dv/dt = D - m g, RK2 at
     dt / 5; the drag per unit mass is g (rel / V_t(z))^2, V_t tabulated on the grid. Returns
-    the lists of heights (one more than velocities) and velocities."""
+    the lists of heights (one more than velocities) and velocities. Kept apart from the
+    simulator's RK4 on purpose: its steps define the scenario's data (module docstring)."""
     sub = 5
     h = dt / sub
     zg = atm[0]
