@@ -25,6 +25,9 @@ from .targets import prior_terms
 
 
 OPTIMIZERS = ("lbfgs", "adam", "sgd", "gauss_newton")
+#: The table fit's damping schedule (the one it has always had: x4 / 3, mu >= 1e-9, a step
+#: that does not raise the loss accepted; `max_linesearch_steps` tries per iteration).
+DAMPING = Damping(mu0=1e-3, up=4.0, down=3.0, mu_min=1e-9, mu_max=math.inf, accept_equal=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,8 +266,7 @@ def _run_gauss_newton(prob, spec, u0, settings, mon, evaluate):
         stopped_at["u"] = u   # the monitor's stop keeps the iterate before the step
         return mon(it, u.reshape(shape), value, float(np.sqrt(max(du @ h @ du, 0.0))))
 
-    damping = Damping(mu0=1e-3, up=4.0, down=3.0, mu_min=1e-9, mu_max=math.inf,
-                      max_tries=settings.max_linesearch_steps, accept_equal=True)
+    damping = dataclasses.replace(DAMPING, max_tries=settings.max_linesearch_steps)
     res = levenberg_marquardt(linearize, lambda u: float(evaluate(to_j(u), prob)),
                               np.asarray(u0, float).reshape(-1), math.inf, damping=damping,
                               max_iter=settings.max_iter, stop=stop)
