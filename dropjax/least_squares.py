@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["Damping", "LMResult", "levenberg_marquardt", "forward_jacobian",
+__all__ = ["Damping", "LMResult", "levenberg_marquardt", "fit_residual", "forward_jacobian",
            "clustered_covariance"]
 
 
@@ -142,6 +142,47 @@ def levenberg_marquardt(linearize: Callable, trial: Callable, x0, value0: float,
         if done:
             return LMResult(x, value, it + 1, "stop", step, True)
     return LMResult(x, value, max_iter, "max_iter", step, accepted)
+
+
+def fit_residual(fun, x0, lo=None, hi=None, *, damping: Damping = Damping(),
+                 max_iter: int = 100, rtol: float = 1e-8, xtol: float = 1e-10):
+    """`levenberg_marquardt` on a NumPy residual `fun` with a forward-difference Jacobian: a
+    few parameters over many residuals (the loop's shared fit, the replay's closed-form check).
+
+    **Arguments:**
+
+    - `fun`: `x -> residual vector` (it may set state: it is called at the result last).
+    - `x0`, `lo`, `hi`: start and bounds (None: none; steps are clipped to them and a
+      parameter on a bound whose descent direction points outwards is held).
+    - `damping`, `max_iter`; `rtol`, `xtol`: stop when an accepted step lowers the cost by
+      less than `rtol` (relative) or moves no parameter by `xtol`, or when no step lowers it.
+
+    **Returns:** `(x, cost, J)`, cost the sum of squared residuals and J the Jacobian of the
+    last linearization (at `x` unless the last step was accepted). SciPy's bounded
+    ``least_squares`` costs several times more in the loop: its per-iteration work on the
+    tall Jacobian dominates when there are 1-5 parameters and 10^4-10^5 residuals.
+    """
+    x = np.asarray(x0, float) if lo is None else np.clip(np.asarray(x0, float), lo, hi)
+    cur = {"r": fun(x), "J": None}
+    pending = {}
+
+    def trial(xn):
+        pending["r"] = fun(xn)
+        return float(pending["r"] @ pending["r"])
+
+    def linearize(xx):
+        cur["J"] = J = forward_jacobian(fun, xx, cur["r"], hi)
+        return None, J.T @ cur["r"], J.T @ J
+
+    def stop(it, xx, value, xn, vn, step, H):
+        cur["r"] = pending["r"]   # the accepted trial's residual is the new point's
+        rel = (value - vn) / max(value, 1e-300)
+        return rel < rtol or np.max(np.abs(step)) < xtol
+
+    res = levenberg_marquardt(linearize, trial, x, float(cur["r"] @ cur["r"]), damping=damping,
+                              max_iter=max_iter, lo=lo, hi=hi, stop=stop)
+    fun(res.x)  # leave the caller's state at x
+    return res.x, res.value, cur["J"]
 
 
 def forward_jacobian(fun, x, r, hi=None) -> np.ndarray:

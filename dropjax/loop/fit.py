@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..least_squares import Damping, clustered_covariance, forward_jacobian, levenberg_marquardt
+from ..least_squares import Damping, clustered_covariance, fit_residual, forward_jacobian
 from .effects import EFFECTS, Model, fit_noise, predict, predict_parts, sonde_factor
 from .features import FallSamples
 
@@ -135,51 +135,12 @@ def fit_shared(model: Model, S: FallSamples, max_nfev: int = 100) -> Model:
         j += len(names)
     best_x, best_cost = None, np.inf
     for xs in starts:
-        x, cost = _bounded_fit(fun, xs, lo, hi, max_iter=max_nfev)
+        x, cost, _ = fit_residual(fun, xs, lo, hi, damping=DAMPING, max_iter=max_nfev)
         if cost < best_cost:
             best_x, best_cost = x, cost
     set_x(best_x)
     residual()
     return model
-
-
-def _bounded_fit(fun, x0, lo, hi, max_iter: int = 100, rtol: float = 1e-8):
-    """`least_squares.levenberg_marquardt` on the residual `fun`, bounded, with a
-    forward-difference Jacobian: a few parameters over many residuals.
-
-    **Arguments:**
-
-    - `fun`: `x -> residual vector` (it may set state: it is called at the result last).
-    - `x0`, `lo`, `hi`: start and bounds (steps are clipped to them; a parameter on a bound
-      whose descent direction points outwards is held).
-    - `max_iter`, `rtol`: stop after this many iterations, or when the cost falls by less
-      than `rtol` (relative), or when no step lowers it.
-
-    **Returns:** `(x, cost)`, cost the sum of squared residuals. SciPy's bounded
-    ``least_squares`` costs several times more here: its per-iteration work on the tall
-    Jacobian dominates when there are 1-5 parameters and 10^4-10^5 residuals.
-    """
-    x = np.clip(np.asarray(x0, float), lo, hi)
-    cur = {"r": fun(x)}
-    pending = {}
-
-    def trial(xn):
-        pending["r"] = fun(xn)
-        return float(pending["r"] @ pending["r"])
-
-    def linearize(xx):
-        J = forward_jacobian(fun, xx, cur["r"], hi)
-        return None, J.T @ cur["r"], J.T @ J
-
-    def stop(it, xx, value, xn, vn, step, H):
-        cur["r"] = pending["r"]   # the accepted trial's residual is the new point's
-        rel = (value - vn) / max(value, 1e-300)
-        return rel < rtol or np.max(np.abs(step)) < 1e-10
-
-    res = levenberg_marquardt(linearize, trial, x, float(cur["r"] @ cur["r"]), damping=DAMPING,
-                              max_iter=max_iter, lo=lo, hi=hi, stop=stop)
-    fun(res.x)  # leave the model at x
-    return res.x, res.value
 
 
 # --------------------------------------------------------------------------- local fit

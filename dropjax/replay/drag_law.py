@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import fall as fall_mod
-from ..least_squares import clustered_covariance
+from ..least_squares import clustered_covariance, fit_residual, forward_jacobian
 from ..sounding import FallSettings
 from .batch import build_batch
 from .fit import fit_drag_law
@@ -71,8 +71,6 @@ def closed_form_fit(batch, *, re_ref: float = fall_mod.RE_REF, reynolds: bool = 
     measured fall speed -vz of every free-fall sample against the steady V(rho, mu) of
     `fall.fall_speed` under (cd_scale, beta), least squares with each sonde weighted equally
     (as the replay fit), covariance clustered by sonde. Returns cd_scale, beta, cov, se."""
-    from scipy.optimize import least_squares
-
     cols = {k: [] for k in ("v", "rho", "mu", "m", "a", "cd", "w", "s")}
     for i, f in enumerate(batch.falls):
         a = batch.params.air
@@ -101,18 +99,18 @@ def closed_form_fit(batch, *, re_ref: float = fall_mod.RE_REF, reynolds: bool = 
         return (c["v"] - pred(x)) * c["w"]
 
     x0 = np.array([0.0, 0.0]) if reynolds else np.array([0.0])
-    sol = least_squares(res, x0, method="lm", xtol=1e-12, ftol=1e-12)
-    J = sol.jac
-    r = sol.fun
+    x, _, _ = fit_residual(res, x0, max_iter=200, rtol=1e-15, xtol=1e-12)
+    r = res(x)
+    J = forward_jacobian(res, x, r)
     S = batch.n
     p = x0.size
     cov_p = clustered_covariance(J, r, [np.flatnonzero(c["s"] == s) for s in range(S)], dof=p)
     cov = np.zeros((2, 2))
     cov[:p, :p] = cov_p
-    jac = np.diag([float(np.exp(sol.x[0])), 1.0])
+    jac = np.diag([float(np.exp(x[0])), 1.0])
     cov = jac @ cov @ jac
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    return {"cd_scale": float(np.exp(sol.x[0])), "beta": float(sol.x[1]) if reynolds else 0.0,
+    return {"cd_scale": float(np.exp(x[0])), "beta": float(x[1]) if reynolds else 0.0,
             "cov": cov.tolist(), "se_cd_scale": float(se[0]), "se_beta": float(se[1]),
             "method": "steady fall V(rho, mu) at every measured sample (no dynamics), least "
                       "squares, sondes weighted equally, covariance clustered by sonde"}
