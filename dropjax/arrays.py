@@ -14,8 +14,7 @@ import numpy as np
 def array_module(*args):
     """jax.numpy if any argument is a JAX array or tracer, else numpy."""
     for a in args:
-        mod = type(a).__module__
-        if mod.startswith("jax") or mod.startswith("jaxlib"):
+        if type(a).__module__.startswith(("jax", "jaxlib")):
             import jax.numpy as jnp
 
             return jnp

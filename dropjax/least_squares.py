@@ -28,12 +28,12 @@ over the G clusters (`clustered_covariance`).
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["Damping", "LMResult", "levenberg_marquardt", "fit_residual", "forward_jacobian",
-           "clustered_covariance"]
+__all__ = ["Damping", "LMResult", "clustered_covariance", "fit_residual", "forward_jacobian",
+           "levenberg_marquardt"]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 from helpers import params, release, run
 
-from dropjax import aero, wind
+from dropjax import aero, fall, wind
 from dropjax import aero_ensemble as E
 from dropjax import constants as C
-from dropjax import fall
 
 
 @pytest.fixture(scope="module")
