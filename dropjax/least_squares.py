@@ -42,8 +42,8 @@ class Damping:
     `up` after a rejected step (or a singular system) and divided by `down` (not below
     `mu_min`) after an accepted one. An iteration tries steps while mu <= `mu_max` and at
     most `max_tries` times (None: no limit); a step is accepted when its cost is finite and
-    lower (`accept_equal`: or equal). The damping matrix is diag(H), floored at 1e-12 x its
-    largest entry (Marquardt's scaling)."""
+    lower (`accept_equal`: or equal). The damping matrix is diag(H) (Marquardt's scaling),
+    floored at 1e-12 x its largest entry, or, with `additive_floor`, diag(H) + that."""
 
     mu0: float = 1e-3
     up: float = 5.0
@@ -52,6 +52,7 @@ class Damping:
     mu_max: float = 1e10
     max_tries: int | None = None
     accept_equal: bool = False
+    additive_floor: float | None = None
 
 
 @dataclasses.dataclass
@@ -69,8 +70,10 @@ class LMResult:
     accepted: bool
 
 
-def _damping_matrix(H: np.ndarray) -> np.ndarray:
+def _damping_matrix(H: np.ndarray, additive_floor: float | None) -> np.ndarray:
     d = np.diag(H)
+    if additive_floor is not None:
+        return np.diag(d + additive_floor)
     return np.diag(np.maximum(d, 1e-12 * max(float(d.max()) if d.size else 0.0, 1e-300)))
 
 
@@ -117,7 +120,7 @@ def levenberg_marquardt(linearize: Callable, trial: Callable, x0, value0: float,
         if not free.any():
             return LMResult(x, value, it + 1, "bounds", step, False)
         Hf = H[np.ix_(free, free)]
-        D = _damping_matrix(Hf)
+        D = _damping_matrix(Hf, damping.additive_floor)
         accepted, tries = False, 0
         while mu <= damping.mu_max and (damping.max_tries is None or tries < damping.max_tries):
             tries += 1

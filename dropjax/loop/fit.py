@@ -28,8 +28,9 @@ from .features import FallSamples
 __all__ = ["fit_local", "fit_model", "fit_shared", "predict_heldout", "robust_scale",
            "shared_covariance"]
 
-#: The loop's damping schedule (the one it has always had: x5 / 5, mu in [1e-12, 1e10]).
-DAMPING = Damping(mu0=1e-3, up=5.0, down=5.0, mu_min=1e-12, mu_max=1e10)
+#: The loop's damping schedule (the one it has always had: x5 / 5, mu in [1e-12, 1e10],
+#: diag(H) + 1e-12).
+DAMPING = Damping(mu0=1e-3, up=5.0, down=5.0, mu_min=1e-12, mu_max=1e10, additive_floor=1e-12)
 
 
 # --------------------------------------------------------------------------- shared fit

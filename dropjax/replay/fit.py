@@ -236,8 +236,9 @@ def _weighted(theta, batch, meas, kw, log_q=None):
 
 
 #: The replay fit's damping schedule (the one it has always had: x10 / 10, mu in [1e-7, 1e8],
-#: a step that does not raise the loss accepted).
-DAMPING = Damping(mu0=1e-3, up=10.0, down=10.0, mu_min=1e-7, mu_max=1e8, accept_equal=True)
+#: diag(H) + 1e-12, a step that does not raise the loss accepted).
+DAMPING = Damping(mu0=1e-3, up=10.0, down=10.0, mu_min=1e-7, mu_max=1e8, accept_equal=True,
+                  additive_floor=1e-12)
 
 
 def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -> DragLawFit:
