@@ -11,7 +11,9 @@ tolerance on its own scale: a relative cost decrease, a step in the parameters, 
 posterior standard deviations) as a `stop` callback, and its own `Damping` (the schedules the
 fits had before this module, kept so that every fitted number stays as it was).
 
-Why our own and not optimistix (measured on the replay fit, docs in the report of issue 24):
+Why our own and not optimistix (measured for issue 24 on the replay fit of 5 synthetic sondes,
+2 shared CPU cores: optimistix 0.1.0's LevenbergMarquardt took 21 steps and 34 s on its first
+call where this took 4 iterations, 8 evaluations and 22 s, to the same values within 1e-10):
 the loop's residual is NumPy with state (its effects' projections and per-sonde solves change
 with the candidate model), so it cannot be traced, and its bounds need an active set that
 optimistix's Levenberg-Marquardt does not have; the replay and table fits are 1-2 parameters
