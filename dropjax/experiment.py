@@ -28,7 +28,7 @@ def check_pipeline_options(cfg) -> None:
     """Retrieval options that the run cannot serve, refused before any expensive work."""
     from omegaconf import OmegaConf
 
-    from . import retrieval as ret
+    from . import experiment_retrieval as ret
 
     errs = []
     if cfg.retrieval.method not in ret.HORIZONTAL:

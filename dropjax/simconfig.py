@@ -22,7 +22,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import constants as C
 from . import environment as env
 from . import fall, models, sanity
 from . import wind as wind_mod
@@ -176,7 +175,8 @@ def check_stability(ck: Checker, s: SimSettings, table, rho: float, scale: float
     """The explicit RK4 step resolves the fastest rate: the drag relaxation 2 g / V_t and,
     for a model that pitches, its pitch frequency at twice the terminal speed."""
     sd = s.sonde
-    vt = C.terminal_speed(sd.mass, rho, sd.area, scale * min(s.cd, float(np.min(table.cd))))
+    vt = float(fall.terminal_speed(sd.mass, rho, sd.area,
+                                   scale * min(s.cd, float(np.min(table.cd)))))
     rates = {"drag relaxation 2g/V_t": 2 * s.g / vt}
     pitch = s.model.pitch_frequency(table, rho, sd.area, sd.half_length, 2 * vt, s.inertia.value)
     if pitch is not None:
