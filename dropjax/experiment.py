@@ -1,5 +1,5 @@
 """The paper experiment's run of `dropjax-simulate`: an ensemble flown through a turbulent
-field, every retrieval applied (`dropjax.retrieval` through `dropjax.pipeline`), composited
+field, every retrieval applied (`dropjax.experiment_retrieval` through `dropjax.pipeline`), composited
 in height bins and scored against the field's own statistics; profiles.nc and the figures.
 
 The library part of `dropjax.apps.simulate` (the app is its settings and its `run`); each
