@@ -199,3 +199,32 @@ def test_fit_loss_auto_is_huber_for_raw_d_files_only():
     assert loss("kind=avaps_d", "fit.loss=l2") == "l2"     # as asked
     with pytest.raises(ConfigError, match=r"fit\.loss = 'median'"):
         loss("fit.loss=median")
+
+
+def test_library_defaults_are_the_apps_yaml():
+    """The loop's Python defaults (``LoopSettings()``) are configs/loop.yaml's, setting for
+    setting, but one on purpose: ``skip_record_start_s`` is 10 s for the app (ASPEN QC's
+    filtered dz is off at the start of its record) and 0 for the library, whose synthetic
+    records start at release with no filter edge (and the release-transient scenario lives in
+    those first seconds). A new setting whose two defaults disagree fails here."""
+    import dataclasses
+    from importlib.resources import files
+
+    from omegaconf import OmegaConf
+
+    from dropjax.loop.settings import settings_from_config
+
+    cfg = OmegaConf.load(files("dropjax.configs") / "loop.yaml")
+    cfg.pop("hydra", None)
+    cfg.data = "unused"
+
+    def leaves(x, path=""):
+        if dataclasses.is_dataclass(x):
+            for f in dataclasses.fields(x):
+                yield from leaves(getattr(x, f.name), f"{path}.{f.name}")
+        else:
+            yield path, x
+
+    app, lib = dict(leaves(settings_from_config(cfg))), dict(leaves(LoopSettings()))
+    differ = {k: (app[k], lib[k]) for k in app if app[k] != lib[k]}
+    assert differ == {".features.skip_record_start_s": (10.0, 0.0)}
