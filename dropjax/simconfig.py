@@ -123,42 +123,63 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     wind, t_range = env.build_wind(ck, cfg, s.wind_kind, gridded_wind, arr)
     t_first, t_last = s.ensemble.release_span(ck, t_range)
     _check_span(ck, s.wind_kind, gridded_wind, t_range, (t_first, t_last), duration, z_rel)
-    if measured is not None and wind is not None:
-        vz_off = measured.vz_start - float(wind(0.0, jnp.asarray(z_rel))[2])
-    elif s.release.vz_offset is None:
-        cd0 = s.model.reference_cd(s.cd, table, s.aero.interp)
-        vz_off = -float(fall.fall_speed(s.sonde.mass, rho_rel, s.sonde.area, cd0, mu_rel, drag,
-                                        s.g))
-    else:
-        vz_off = s.release.checked_vz_offset(ck)
+    vz_off = _release_vz(ck, s, measured, wind, z_rel, table, rho_rel, mu_rel, drag)
     ck.fail_if_any()
 
     n = int(s.ensemble.n_drops)
-    check_memory(ck, n, n_save, s.model.n_state, 4 if dtype == "float32" else 8)
-    sanity.check_work(ck.errors, f"integrator.dt = {s.integrator.dt:g}, ensemble.n_drops = {n}, "
-                      f"ensemble.duration = {duration:g}", n, duration / s.integrator.dt, n_save,
-                      0, "use a larger integrator.dt (0.05 s is converged), fewer drops or a "
-                      "shorter ensemble.duration")
+    _check_size(ck, s, n, n_save, duration)
     ck.fail_if_any()
     release_times = np.linspace(t_first, t_last, n) if n > 1 else np.array([t_first])
     sd = s.sonde
     params = models.SondeParams(mass=arr(sd.mass), area=arr(sd.area), air=air, g=arr(s.g),
                                 cd=arr(s.cd), inertia=arr(s.inertia.value),
                                 half_length=arr(sd.half_length), aero=table, drag=drag)
-    info = SimInfo(model=s.model.name, inertia_case=s.inertia.case,
-                   inertia_kg_m2=s.inertia.value, aero_flow=s.aero.flow,
-                   aero_table_ensemble=s.aero.member, interp=s.aero.interp, wind=s.wind_kind,
-                   dt_s=s.integrator.dt, save_dt_s=s.integrator.save_dt, precision=dtype,
-                   mass_kg=sd.mass, area_m2=sd.area, rho_kg_m3=rho_rel, air=s.air_kind,
-                   cd_point=s.cd, release_z_m=z_rel, vz_offset_ms=vz_off,
-                   drag_law=lookup(cfg, "drag_law.kind", "paper"), drag_cd_scale=scale,
-                   drag_beta=float(drag.beta) if drag is not None else 0.0)
+    info = _sim_info(s, lookup(cfg, "drag_law.kind", "paper"), drag, z_rel, vz_off, rho_rel)
     return Simulation(model=s.model, params=params, wind=wind, release_times=arr(release_times),
                       release=Release(z=arr(z_rel), vz_offset=arr(vz_off),
                                       alpha0=arr(s.release.alpha0(n))),
                       dt=arr(s.integrator.dt), n_inner=n_inner, n_save=n_save,
                       interp=s.aero.interp, dtype=dtype, meta=info.as_dict(), info=info)
 
+
+
+def _release_vz(ck: Checker, s: SimSettings, measured, wind, z_rel, table, rho_rel, mu_rel,
+                drag) -> float:
+    """The release's vertical speed relative to the air: a measured sonde's first free-fall
+    vz (less the wind's w there), else the terminal speed of the model's reference CD, else
+    the setting."""
+    if measured is not None and wind is not None:
+        return measured.vz_start - float(wind(0.0, jnp.asarray(z_rel))[2])
+    if s.release.vz_offset is None:
+        cd0 = s.model.reference_cd(s.cd, table, s.aero.interp)
+        return -float(fall.fall_speed(s.sonde.mass, rho_rel, s.sonde.area, cd0, mu_rel, drag,
+                                      s.g))
+    return s.release.checked_vz_offset(ck)
+
+
+def _check_size(ck: Checker, s: SimSettings, n: int, n_save: int, duration: float) -> None:
+    """The memory of the saved samples and the integration steps of the run, refused with the
+    estimate and the way out when too large."""
+    dtype = s.integrator.dtype
+    check_memory(ck, n, n_save, s.model.n_state, 4 if dtype == "float32" else 8)
+    sanity.check_work(ck.errors, f"integrator.dt = {s.integrator.dt:g}, ensemble.n_drops = {n}, "
+                      f"ensemble.duration = {duration:g}", n, duration / s.integrator.dt, n_save,
+                      0, "use a larger integrator.dt (0.05 s is converged), fewer drops or a "
+                      "shorter ensemble.duration")
+
+
+def _sim_info(s: SimSettings, law_kind: str, drag, z_rel, vz_off, rho_rel) -> SimInfo:
+    """What the run's files and log say about the simulation (typed, JSON-ready)."""
+    sd = s.sonde
+    return SimInfo(model=s.model.name, inertia_case=s.inertia.case,
+                   inertia_kg_m2=s.inertia.value, aero_flow=s.aero.flow,
+                   aero_table_ensemble=s.aero.member, interp=s.aero.interp, wind=s.wind_kind,
+                   dt_s=s.integrator.dt, save_dt_s=s.integrator.save_dt,
+                   precision=s.integrator.dtype, mass_kg=sd.mass, area_m2=sd.area,
+                   rho_kg_m3=rho_rel, air=s.air_kind, cd_point=s.cd, release_z_m=z_rel,
+                   vz_offset_ms=vz_off, drag_law=law_kind,
+                   drag_cd_scale=float(drag.cd_scale) if drag is not None else 1.0,
+                   drag_beta=float(drag.beta) if drag is not None else 0.0)
 
 def _air_numbers(ck: Checker, air_kind: str, air, z_rel: float) -> tuple[float, float, float]:
     """(the densest air the sonde meets, the density and viscosity at the release): the
