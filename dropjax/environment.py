@@ -67,22 +67,22 @@ def _read_one_file(path):
     return res.sondes[0]
 
 
-def measured_release(ck: Checker, cfg: dict):
+def measured_release(ck: Checker):
     """The free fall of `wind.file` (`sounding.measured_fall`): where and how fast the
     measured sonde starts, and how long it falls."""
     from .sounding import SoundingError, measured_fall
 
-    ds = read_sounding(ck, "wind.file", lookup(cfg, "wind.file"))
+    ds = read_sounding(ck, "wind.file", lookup(ck.cfg, "wind.file"))
     if ds is None:
         return None
     try:
         return measured_fall(ds)
     except SoundingError as err:
-        ck.errors.append(f"wind.file = {lookup(cfg, 'wind.file')}: {err.reason}")
+        ck.errors.append(f"wind.file = {lookup(ck.cfg, 'wind.file')}: {err.reason}")
         return None
 
 
-def build_air(ck: Checker, cfg: dict, kind: str, dtype):
+def build_air(ck: Checker, kind: str, dtype):
     """`air.kind`: 'constant' (air.rho, air.mu), 'isa', or 'sounding' (air.file, air.humidity,
     air.dz)."""
     f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
@@ -97,13 +97,13 @@ def build_air(ck: Checker, cfg: dict, kind: str, dtype):
 
         hum = ck.choice("air.humidity", ("dry", "moist"), default(ck.cfg, "air.humidity"))
         dz = ck.number("air.dz", default(ck.cfg, "air.dz"))
-        ds = read_sounding(ck, "air.file", lookup(cfg, "air.file"))
+        ds = read_sounding(ck, "air.file", lookup(ck.cfg, "air.file"))
         if ds is None or hum not in ("dry", "moist") or not dz > 0:
             return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
         try:
             return profile_air(ds, FallSettings(dz=dz, humidity=hum), dtype=dtype)
         except ValueError as err:
-            ck.errors.append(f"air.file = {lookup(cfg, 'air.file')}: {err}")
+            ck.errors.append(f"air.file = {lookup(ck.cfg, 'air.file')}: {err}")
     return air_mod.ConstantAir(rho=f(C.RHO_TUNNEL), mu=f(1.8e-5))
 
 
@@ -161,12 +161,12 @@ def read_drag_law(ck: Checker, *, view: str = "one", dtype=None, required: bool 
     return None
 
 
-def build_wind(ck: Checker, cfg: dict, kind: str, gridded, arr):
+def build_wind(ck: Checker, kind: str, gridded, arr):
     """`wind.kind`'s wind and its time range: an analytic profile (loglaw, uniform, shear;
     their numbers by default `configs/wind/<kind>.yaml`'s), a measured sounding, or the
     gridded field (a generated field or gusts)."""
     inf = (-math.inf, math.inf)
-    d = lambda key: default(cfg, key)  # noqa: E731
+    d = lambda key: default(ck.cfg, key)  # noqa: E731
     if kind == "loglaw":
         return wind_mod.LogLawWind(ustar=arr(ck.number("wind.ustar", d("wind.ustar"))),
                                    z0=arr(ck.number("wind.z0", d("wind.z0")))), inf
@@ -180,11 +180,11 @@ def build_wind(ck: Checker, cfg: dict, kind: str, gridded, arr):
     if kind == "sounding":
         from .sounding import FallSettings, profile_wind
 
-        ds = read_sounding(ck, "wind.file", lookup(cfg, "wind.file"))
+        ds = read_sounding(ck, "wind.file", lookup(ck.cfg, "wind.file"))
         w = ck.choice("wind.w", ("none", "aspen"), d("wind.w"))
         if ds is None or w not in ("none", "aspen"):
             return None, inf
-        wz = lookup(cfg, "wind.dz", d("wind.dz"))
+        wz = lookup(ck.cfg, "wind.dz", d("wind.dz"))
         return profile_wind(ds, FallSettings(dz=float(wz)), w=w, dtype=arr(0.0).dtype), inf
     if kind in ("gridded", "gusts"):
         if gridded is None:
@@ -203,12 +203,12 @@ def gust_settings(ck: Checker) -> dict:
     return out
 
 
-def gust_field(ck: Checker, cfg: dict, settings: dict, duration: float, z_rel: float, dtype):
+def gust_field(ck: Checker, settings: dict, duration: float, z_rel: float, dtype):
     """`wind.gust_wind` from t = 0 to the last release plus the fall (+10 s), up to the
     release height (whole 5 m levels)."""
-    t_last = lookup(cfg, "ensemble.t_last")
+    t_last = lookup(ck.cfg, "ensemble.t_last")
     t_hi = (ck.number("ensemble.t_last", positive=False) if t_last is not None else
-            ck.number("ensemble.t_first", default(cfg, "ensemble.t_first"), positive=False)
+            ck.number("ensemble.t_first", default(ck.cfg, "ensemble.t_first"), positive=False)
             + 3600.0) + duration
     if not math.isfinite(t_hi):
         return None  # the error is recorded

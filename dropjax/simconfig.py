@@ -102,10 +102,10 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     table = s.aero.load(ck, dtype)
     z_rel, duration, measured = s.release.z, s.ensemble.duration, None
     if s.wind_kind == "sounding" and lookup(cfg, "wind.release_from_file", True):
-        measured = env.measured_release(ck, cfg)
+        measured = env.measured_release(ck)
         if measured is not None:  # the file's first free-fall height, its measured vz
             z_rel, duration = measured.z_start, max(duration, 1.3 * measured.duration)
-    air = env.build_air(ck, cfg, s.air_kind, dtype)
+    air = env.build_air(ck, s.air_kind, dtype)
     drag = env.read_drag_law(ck, view="one", dtype=dtype)
     if s.integrator.precision == "float64" and not jax.config.jax_enable_x64:
         ck.errors.append("integrator.precision = 'float64' needs jax_enable_x64 (the entry points "
@@ -119,8 +119,8 @@ def build_simulation(cfg, gridded_wind: wind_mod.GriddedWind | None = None) -> S
     n_save = s.integrator.n_save(duration)
     arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     if gusts is not None:
-        gridded_wind = env.gust_field(ck, cfg, gusts, duration, z_rel, dtype)
-    wind, t_range = env.build_wind(ck, cfg, s.wind_kind, gridded_wind, arr)
+        gridded_wind = env.gust_field(ck, gusts, duration, z_rel, dtype)
+    wind, t_range = env.build_wind(ck, s.wind_kind, gridded_wind, arr)
     t_first, t_last = s.ensemble.release_span(ck, t_range)
     _check_span(ck, s.wind_kind, gridded_wind, t_range, (t_first, t_last), duration, z_rel)
     vz_off = _release_vz(ck, s, measured, wind, z_rel, table, rho_rel, mu_rel, drag)
