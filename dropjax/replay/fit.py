@@ -151,7 +151,7 @@ class DragLawFit:
 
 def fit_drag_law(batch: ReplayBatch, *, reynolds: bool = True, per_sonde: bool = False,
                  sonde_sd: float = 0.05, re_ref: float = fall_mod.RE_REF,
-                 start=(1.0, 0.0), max_iter: int = 60, tol: float = 1e-6,
+                 start=(1.0, 0.0), max_iter: int = 60, tol: float = 1e-4,
                  method: str | None = None, progress=None) -> DragLawFit:
     """Fit (cd_scale, beta) [and per-sonde q_s] to the batch's measured falls.
 
@@ -160,7 +160,10 @@ def fit_drag_law(batch: ReplayBatch, *, reynolds: bool = True, per_sonde: bool =
     - `reynolds`: fit beta (else only the scale; beta = 0).
     - `per_sonde`: also a factor q_s on each sonde's CD, prior ln q_s ~ N(0, sonde_sd^2).
     - `start`: (cd_scale, beta) to start from; `max_iter`: iterations; `tol`: stop when a step
-      moves (ln cd_scale, beta) by less than this.
+      moves (ln cd_scale, beta) by less than this. 1e-4 is 1/180 of the SE of ln cd_scale and
+      1/600 of beta's on the 22 HALO 2024 RD41 sondes; below it the loss is flat to 1e-9 and
+      further steps wander in its round-off (1e-6 took 8 iterations instead of 3 there, the
+      same law to 5e-6).
     - `method`: 'gauss_newton' (default without per-sonde factors) or 'lbfgs' (the default
       with them).
     - `progress`: optional callable(iteration, loss, cd_scale, beta).
