@@ -145,8 +145,7 @@ def test_laplace_agrees_with_nuts_beside_w():
     d = P.posterior_data(res.model, res.fit_samples)
     nuts = P.sample_posterior(d, num_warmup=300, num_samples=500, num_chains=2)
     lap = L.laplace_draws(d)
-    for k in ("beta",):
-        assert np.std(lap[k]) == pytest.approx(np.std(nuts[k]), rel=0.15)
+    assert np.std(lap["beta"]) == pytest.approx(np.std(nuts["beta"]), rel=0.15)
     cd_l, cd_n = (P.type_draws(d, x)["RD41"][0] for x in (lap, nuts))
     assert np.std(cd_l) == pytest.approx(np.std(cd_n), rel=0.15)
     assert np.std(lap["w"], axis=0) == pytest.approx(np.std(nuts["w"], axis=0), rel=0.15)

@@ -181,10 +181,12 @@ def residual_scan(parts, group_by: str = "flight") -> list:
 SCALE_EFFECTS = ("drag_scale", "drag_vs_reynolds", "drag_scale_by_type", "drag_scale_by_group")
 
 
-def verdict(final_effects, alternatives, coverage, scan, sampled: bool = False) -> dict:
-    """The loop's statement about its own answer (see the module docstring). ``sampled``:
-    whether the stated SEs include the w prior's shrinkage (the final model's posterior
-    sampled, ``posterior.samples``, or its Laplace approximation, the default beside w)."""
+def verdict(final_effects, alternatives, coverage, scan, se_with_shrinkage: bool = False
+            ) -> dict:
+    """The loop's statement about its own answer (see the module docstring).
+    ``se_with_shrinkage``: whether the stated SEs include the w prior's shrinkage (the final
+    model's posterior sampled, ``posterior.samples``, or its Laplace approximation, the
+    default beside w)."""
     named = list(final_effects)
     flagged = [s for s in scan if s["flagged"]]
     bits = [("named: " + ", ".join(named)) if named else "nothing beyond the file's model"]
@@ -220,7 +222,7 @@ def verdict(final_effects, alternatives, coverage, scan, sampled: bool = False) 
             bits.append(f"the residual at a given height still depends on {s['covariate']} "
                         f"({s['slope_ms']:+.3f} m/s {s['unit']}, z = {s['z']:+.1f}), which no "
                         "effect of the model explains")
-    if "vertical_air_motion" in named and set(named) & set(SCALE_EFFECTS) and not sampled:
+    if "vertical_air_motion" in named and set(named) & set(SCALE_EFFECTS) and not se_with_shrinkage:
         bits.append("the drag law's SEs and the w profile's leave out the w prior's shrinkage, "
                     "which a drag scale beside w layers takes up (3x too small in the sampling "
                     "check of docs/loop.md 7.5c): posterior.samples=600 gives SEs that "

@@ -43,6 +43,16 @@ class Scenario:
     allowed: tuple = ()   # effects the final model may also hold (an equivalent description)
 
 
+def _reynolds_plus_w(description: str, n_fit: int) -> Scenario:
+    """RD41 and mini sondes, ``n_fit`` + ``n_fit`` fitting (3 + 3 held out), with the
+    Reynolds law and w layers both hidden."""
+    return Scenario(description,
+                    tuple(("drag_vs_reynolds", REYNOLDS, {**s, "w_layers": {}}, n_fit, 3)
+                          for s in (RD41, MINI)),
+                    ("drag_vs_reynolds", "vertical_air_motion"), (), {"beta": 0.3},
+                    allowed=("drag_scale_by_type",))
+
+
 SCENARIOS: dict[str, Scenario] = {
     "control": Scenario("nothing hidden", (("control", None, RD41, 8, 4),), ()),
     "heavier_12pct": Scenario(
@@ -71,20 +81,12 @@ SCENARIOS: dict[str, Scenario] = {
                                                         6, 3)),
         ("drag_scale_by_type",), ("vertical_air_motion",), {"c_mini_over_rd41": 1.15}),
     # two mechanisms at once, and groups (issue 22)
-    "reynolds_plus_w": Scenario(
-        "RD41 and mini sondes, CD ~ Re^0.3 and w layers (0.5 m/s, 4 km)",
-        (("drag_vs_reynolds", REYNOLDS, {**RD41, "w_layers": {}}, 6, 3),
-         ("drag_vs_reynolds", REYNOLDS, {**MINI, "w_layers": {}}, 6, 3)),
-        ("drag_vs_reynolds", "vertical_air_motion"), (), {"beta": 0.3},
-        allowed=("drag_scale_by_type",)),
+    "reynolds_plus_w": _reynolds_plus_w(
+        "RD41 and mini sondes, CD ~ Re^0.3 and w layers (0.5 m/s, 4 km)", 6),
     # the same with as many fitting sondes as the real HALO 2024 batch (24): how the w
     # profile's error in the thinly crossed top layers shrinks with sondes per layer
-    "reynolds_plus_w_24": Scenario(
-        "as above, 12 + 12 fitting sondes (the real batch's 24)",
-        (("drag_vs_reynolds", REYNOLDS, {**RD41, "w_layers": {}}, 12, 3),
-         ("drag_vs_reynolds", REYNOLDS, {**MINI, "w_layers": {}}, 12, 3)),
-        ("drag_vs_reynolds", "vertical_air_motion"), (), {"beta": 0.3},
-        allowed=("drag_scale_by_type",)),
+    "reynolds_plus_w_24": _reynolds_plus_w(
+        "as above, 12 + 12 fitting sondes (the real batch's 24)", 12),
     "heavier_plus_w": Scenario(
         "every sonde 12 % heavier than its file says and w layers (0.5 m/s, 4 km)",
         (("control", None, {**_heavier(RD41, 1.12), "w_layers": {}}, 8, 4),),

@@ -364,7 +364,7 @@ def _checks(core: dict, current: Model, cur_cv: CVResult, S: FallSamples,
     coverage = hold if "z_68" in hold else None
     core["verdict"] = verdict(current.effects, core["alternatives"], coverage,
                               residual_scan(scan_parts, current.settings.group_by),
-                              sampled=settings.posterior_samples > 0
+                              se_with_shrinkage=settings.posterior_samples > 0
                               or core.get("laplace") is not None)
     log(f"verdict: {core['verdict']['statement']}")
 

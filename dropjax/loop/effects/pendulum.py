@@ -16,7 +16,7 @@ import numpy as np
 
 from ..spectra import peak_prominence, residual_spectrum
 from .base import Effect, EffectSettings, LocalState, window_index
-from .drag import SondeDragScatter, n_sonde_slots
+from .drag import n_sonde_slots
 
 __all__ = ["Pendulum", "PendulumState", "pendulum_frequency", "pendulum_state"]
 
@@ -143,11 +143,9 @@ class Pendulum(Effect):
         model.local[self.name] = dataclasses.replace(pendulum_state(model), f_hz=f_hz)
         for k in base.shared:
             model.shared[k] = base.shared[k]
-        scatter = base.local.get(SondeDragScatter.name)
-        if scatter is None:
-            model.local.pop(SondeDragScatter.name, None)
-        else:
-            model.local[SondeDragScatter.name] = scatter
+        for k, v in base.local.items():   # the other local effects' values (q_s)
+            if k != self.name:
+                model.local[k] = v
 
     def ensure_local(self, model, S) -> None:
         n_sondes = n_sonde_slots(S)
