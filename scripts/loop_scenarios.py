@@ -43,7 +43,8 @@ def run(seeds, only=None, scenarios=SCENARIOS) -> list[dict]:
                 "recovered": recovered(name, res), "seconds": time.perf_counter() - t0,
                 "alternatives": [(a["replace"], a["by"]) for a in r["alternatives"]],
                 "predictive_check": r["predictive_check"].get("heldout"),
-                "verdict": {k: r["verdict"][k] for k in ("model_adequate", "statement")},
+                "verdict": {k: r["verdict"].get(k) for k in ("model_adequate", "statement",
+                                                              "split_leans_on_prior")},
                 "scan_max_z": max((abs(x["z"]) for x in r["verdict"]["residual_scan"]),
                                   default=None)})
             print(f"{name:22s} seed {seed}: {final} (added {added}, removed "
@@ -77,7 +78,15 @@ def table(rows, seeds) -> str:
             law += ", ".join(f"{r['recovered']['w_max_abs_err_all_sondes_ms']:.2f}"
                              for r in rs) + " where every sonde falls; truth inside +-2 "
             law += "stated SE in " + ", ".join(f"{r['recovered']['w_inside_2se_share']:.0%}"
-                                              for r in rs) + " of the layers)"
+                                              for r in rs) + " of the layers; within "
+            law += ", ".join("-" if r["recovered"]["w_max_abs_err_tight_ms"] is None else
+                             f"{r['recovered']['w_max_abs_err_tight_ms']:.2f}" for r in rs)
+            law += " m/s where the stated 2 SE <= 0.2 m/s)"
+            leans = sum(bool(r["verdict"].get("split_leans_on_prior")) for r in rs)
+            law += f"; the verdict says the drag / w split leans on the prior: {leans}/{len(rs)}"
+        if "law_z" in rec:
+            law += "; cd_scale - truth in SEs " + ", ".join(
+                f"{r['recovered']['law_z']:+.1f}" for r in rs)
         if rec.get("w_max_abs_ms") is not None:
             law += f"; largest |w| {rec['w_max_abs_ms']:.2f} m/s"
         if "q_sd" in rec:

@@ -59,6 +59,30 @@ def test_a_reynolds_law_and_w_layers_are_both_named_and_split(scenario_runs):
     assert recovered("reynolds_plus_w", res)["w_max_abs_err_ms"] < 0.35
 
 
+def test_w_layers_aloft_beside_a_reynolds_law_the_law_within_2se_and_w_within_0p2(
+        scenario_runs):
+    """Issue 22, with air motion a meteorologist expects (none near the sea surface): both
+    named; cd_scale and beta within 2 SE of the truth; the w profile within 0.2 m/s wherever
+    its stated 2 SE allow it; and the verdict does not say the split leans on the prior."""
+    res = scenario_runs("reynolds_plus_w_aloft")
+    assert {"drag_vs_reynolds", "vertical_air_motion"} <= set(res.report["final_effects"])
+    rec = recovered("reynolds_plus_w_aloft", res)
+    assert abs(rec["law_z"]) < 2.0
+    law = res.drag_law.entry("RD41")
+    assert abs(law["beta"] - 0.3) < 2 * law["se_beta"]
+    assert rec["w_max_abs_err_tight_ms"] < 0.2
+    assert not res.report["verdict"]["split_leans_on_prior"]
+
+
+def test_w_rising_steeply_from_the_sea_surface_is_said_to_lean_on_the_prior(scenario_runs):
+    """The sinusoidal w layers reach 0.45 m/s at 750 m, ~3 SD of the surface prior: the
+    drag / w split there is the prior's (docs/loop.md 7.5e), and the verdict says so."""
+    v = scenario_runs("reynolds_plus_w").report["verdict"]
+    assert v["split_leans_on_prior"]
+    assert "told apart by the prior alone" in v["statement"]
+    assert not scenario_runs("vertical_air_motion").report["verdict"]["split_leans_on_prior"]
+
+
 def test_a_drag_offset_in_one_flight_is_a_group_effect(scenario_runs):
     """Issue 22: one of two flights 8 % heavier: the group effect, named by the files'
     Flight attribute, with its factor within 2 SE (+1 %) of the truth; no w layers."""

@@ -205,6 +205,10 @@ def true_w(z, effect=None, params=None):
     if effect != "vertical_air_motion":
         return np.zeros_like(z)
     p = {**_DEFAULTS["vertical_air_motion"], **(params or {})}
+    if "layers" in p:  # layers of air motion aloft: (bottom m, top m, w m/s), smooth edges
+        edge = p.get("edge_m", 150.0)
+        return sum(w * 0.5 * (np.tanh((z - z0) / edge) - np.tanh((z - z1) / edge))
+                   for z0, z1, w in p["layers"]) + np.zeros_like(z)
     return p["amplitude"] * np.sin(2.0 * np.pi * z / p["wavelength_m"])
 
 

@@ -25,6 +25,10 @@ MINI = {"mass_kg": SONDES["mini"]["mass"], "chute_area_m2": SONDES["mini"]["area
 REYNOLDS = {"beta": 0.3, "re_ref": 2.2e5}
 
 
+#: two layers of air motion aloft, none near the sea surface (``io.synthetic.true_w``)
+W_ALOFT = {"layers": ((2000.0, 3500.0, 0.5), (5000.0, 6500.0, -0.5))}
+
+
 def _heavier(sonde: dict, factor: float) -> dict:
     """Settings of a sonde ``factor`` times heavier than its file says."""
     return {**sonde, "mass_kg": sonde["mass_kg"] * factor, "declared_mass_kg": sonde["mass_kg"]}
@@ -43,12 +47,12 @@ class Scenario:
     allowed: tuple = ()   # effects the final model may also hold (an equivalent description)
 
 
-def _reynolds_plus_w(description: str, n_fit: int) -> Scenario:
+def _reynolds_plus_w(description: str, n_fit: int, w_layers=None) -> Scenario:
     """RD41 and mini sondes, ``n_fit`` + ``n_fit`` fitting (3 + 3 held out), with the
-    Reynolds law and w layers both hidden."""
+    Reynolds law and w layers (``io.synthetic.true_w``'s parameters) both hidden."""
     return Scenario(description,
-                    tuple(("drag_vs_reynolds", REYNOLDS, {**s, "w_layers": {}}, n_fit, 3)
-                          for s in (RD41, MINI)),
+                    tuple(("drag_vs_reynolds", REYNOLDS, {**s, "w_layers": w_layers or {}},
+                           n_fit, 3) for s in (RD41, MINI)),
                     ("drag_vs_reynolds", "vertical_air_motion"), (), {"beta": 0.3},
                     allowed=("drag_scale_by_type",))
 
@@ -87,6 +91,9 @@ SCENARIOS: dict[str, Scenario] = {
     # profile's error in the thinly crossed top layers shrinks with sondes per layer
     "reynolds_plus_w_24": _reynolds_plus_w(
         "as above, 12 + 12 fitting sondes (the real batch's 24)", 12),
+    "reynolds_plus_w_aloft": _reynolds_plus_w(
+        "RD41 and mini sondes, CD ~ Re^0.3 and two w layers aloft (+0.5 m/s at 2-3.5 km, "
+        "-0.5 m/s at 5-6.5 km)", 6, W_ALOFT),
     "heavier_plus_w": Scenario(
         "every sonde 12 % heavier than its file says and w layers (0.5 m/s, 4 km)",
         (("control", None, {**_heavier(RD41, 1.12), "w_layers": {}}, 8, 4),),
@@ -134,6 +141,31 @@ def write_scenario(name: str, root, seed: int = 1) -> tuple[Path, Path]:
     return root / "fit", root / "hold"
 
 
+def _law_z(sc: Scenario, result) -> dict:
+    """The drag law's cd_scale against the truth in its stated SEs (``law_z``; the first
+    sonde type), where the scenario's truth gives a cd_scale: a hidden mass factor c
+    (cd_scale 1 / c) or a Reynolds law at the loop's Re_ref."""
+    if "c" in sc.truth:
+        true_cd = 1.0 / sc.truth["c"]
+    elif "beta" in sc.truth:
+        true_cd = (result.model.settings.re_ref / REYNOLDS["re_ref"]) ** sc.truth["beta"]
+    else:
+        return {}
+    law = next(iter(result.drag_law.laws.values()))
+    se = law.get("se_cd_scale") or float("nan")
+    return {"cd_scale_true": true_cd, "law_z": (law["cd_scale"] - true_cd) / se}
+
+
+def _w_params(sc: Scenario):
+    """The hidden w's parameters of a scenario (its first group with w layers)."""
+    for effect, params, sonde, *_ in sc.groups:
+        if "w_layers" in sonde:
+            return sonde["w_layers"]
+        if effect == "vertical_air_motion":
+            return params
+    return None
+
+
 def recovered(name: str, result) -> dict:
     """What the loop recovered of scenario ``name``'s hidden parameters (``result``: a
     ``run.LoopResult``), against the truth: the w profile's largest error over the layers
@@ -152,7 +184,8 @@ def recovered(name: str, result) -> dict:
         S = result.fit_samples
         half = 0.5 * float(wp["layer_m"])
         truth = np.array([np.mean(true_w(S.z[(S.z >= zc - half) & (S.z < zc + half)],
-                                         "vertical_air_motion")) for zc in z])
+                                         "vertical_air_motion", _w_params(sc)))
+                          for zc in z])
         err = np.abs(w - truth)
         out["w_max_abs_err_ms"] = float(np.max(err[ok]))
         out["w_max_abs_err_all_sondes_ms"] = float(np.max(err[n == n.max()]))
@@ -162,6 +195,11 @@ def recovered(name: str, result) -> dict:
         good = ok & np.isfinite(se) & (se > 0)
         out["w_inside_2se_share"] = float(np.mean(err[good] <= 2.0 * se[good]))
         out["w_max_abs_err_over_se"] = float(np.max(err[good] / se[good]))
+        # where the stated uncertainty allows 0.2 m/s at all (2 se_total <= 0.2 m/s); the
+        # thinly crossed top layers (3-4 sondes) have se_total ~0.1 m/s
+        tight = good & (se <= 0.1)
+        out["w_max_abs_err_tight_ms"] = float(np.max(err[tight])) if tight.any() else None
+        out["w_mean_err_ms"] = float(np.mean((w - truth)[ok]))
     elif "vertical_air_motion" in sc.forbidden:  # no air motion: how far the w profile strays
         wp = result.report["w_profile"]
         w, se, n = (np.asarray(wp[k], float) for k in ("w_ms", "se_ms", "n_sondes"))
@@ -175,6 +213,7 @@ def recovered(name: str, result) -> dict:
         sd = next((g[1] or {}).get("sd", 0.04) for g in sc.groups)
         out["q_sd"] = fm["sonde_drag_scatter"]["q_sd"]
         out["q_sd_true"] = sd
+    out.update(_law_z(sc, result))
     laws = result.drag_law.laws
     out["laws"] = {t: {"cd_scale": e["cd_scale"], "beta": e["beta"]} for t, e in laws.items()}
     return out

@@ -46,7 +46,8 @@ from .candidates import (
 )
 from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
 from .effects import EFFECTS, Ablated, Model, predict
-from .effects.motion import layer_mean_scatter
+from .effects.base import layer_index
+from .effects.motion import VerticalAirMotion, layer_mean_scatter
 from .features import FallSamples
 from .fit import fit_model, predict_heldout, shared_covariance
 from .laplace import laplace_summary
@@ -365,8 +366,24 @@ def _checks(core: dict, current: Model, cur_cv: CVResult, S: FallSamples,
     core["verdict"] = verdict(current.effects, core["alternatives"], coverage,
                               residual_scan(scan_parts, current.settings.group_by),
                               se_with_shrinkage=settings.posterior_samples > 0
-                              or core.get("laplace") is not None)
+                              or core.get("laplace") is not None,
+                              w_prior_z=_w_prior_z(current, S))
     log(f"verdict: {core['verdict']['statement']}")
+
+
+def _w_prior_z(model: Model, S: FallSamples) -> dict | None:
+    """The final model's w as the data give it (the fitted layer w minus the final
+    residual's layer mean, what the report's ``w_profile`` states, before the prior's
+    shrinkage) against its prior (``VerticalAirMotion.prior_z``), or None."""
+    if not model.has(VerticalAirMotion.name):
+        return None
+    st = model.settings
+    li = layer_index(S.z, st)
+    r = S.meas - predict(model, S)
+    n = np.bincount(li, minlength=st.n_layers())
+    mean_r = np.bincount(li, r, minlength=st.n_layers()) / np.maximum(n, 1)
+    return EFFECTS[VerticalAirMotion.name].prior_z(
+        model, S, VerticalAirMotion.fitted_w(model) - mean_r)
 
 
 def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:

@@ -140,16 +140,26 @@ class VerticalAirMotion(Effect):
                     f"{z['surface_z']:.1f} prior SDs from 0: w vanishes at the sea surface")
         return ""
 
-    def prior_z(self, model, S) -> dict:
-        """The fitted w against its prior: the column mean (weighted as the data are) and
-        the lowest layer, in m/s and in prior SDs."""
+    def prior_z(self, model, S, w=None) -> dict:
+        """The fitted w (or the layer w ``w`` given) against its prior: the column mean
+        (weighted as the data are), the lowest layer, and the layer below
+        ``w_prior_surface_m`` farthest from 0 (``near_*``: where the prior alone tells w from
+        a drag error), in m/s and in prior SDs."""
         st = model.settings
-        w = self.fitted_w(model)
+        w = self.fitted_w(model) if w is None else np.asarray(w, float)
         cnt = np.bincount(layer_index(S.z, st), minlength=st.n_layers()).astype(float)
         col = float(np.sum(cnt * w) / max(cnt.sum(), 1.0))
-        sd0 = float(np.sqrt(w_prior_covariance(st)[0, 0]))
+        sd = np.sqrt(np.diag(w_prior_covariance(st)))
+        e = st.layer_edges()
+        zc = 0.5 * (e[:-1] + e[1:])
+        near = np.flatnonzero((zc < st.w_prior_surface_m) & (cnt > 0)) if w.any() else []
+        k = int(near[np.argmax(np.abs(w[near]) / np.maximum(sd[near], 1e-9))]) \
+            if len(near) else 0
         return {"column_mean_ms": col, "column_mean_z": abs(col) / st.w_prior_column_mean_sd_ms,
-                "surface_ms": float(w[0]), "surface_z": abs(float(w[0])) / max(sd0, 1e-9)}
+                "surface_ms": float(w[0]), "surface_z": abs(float(w[0])) / max(sd[0], 1e-9),
+                "near_z_m": float(zc[k]), "near_ms": float(w[k]),
+                "near_prior_sd_ms": float(sd[k]),
+                "near_surface_z": abs(float(w[k])) / max(float(sd[k]), 1e-9)}
 
     @classmethod
     def fitted_w(cls, model) -> np.ndarray:
