@@ -10,6 +10,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from dropjax.loop import CriterionSettings, LoopSettings, run_loop
 from dropjax.loop.scenarios import BLIND, SCENARIOS, recovered, write_scenario
 from dropjax.output import atomic_write, write_json_atomic
@@ -120,18 +122,60 @@ def blind_table(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
+def seed_summary(rows, seeds) -> str:
+    """Over many seeds, per scenario with a truth to score: the law's error in its stated SEs
+    (mean, SD, share within 2), the w layers' coverage of the truth (+-2 stated SE), the mean
+    w error over the column, the largest w error where 2 SE <= 0.2 m/s, and how often the
+    verdict said the split leans on the prior."""
+    lines = [f"Seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}); `python scripts/loop_scenarios.py "
+             f"--summary --seeds ...`.", "",
+             "| batch (hidden) | right | cd_scale - truth, SEs: mean +- SD (within 2) | w "
+             "layers: truth inside +-2 SE | w mean error, m/s | largest w error where 2 SE <= "
+             "0.2 m/s: median (max) | split leans on the prior |", "|---|---|---|---|---|---|---|"]
+    for name in SCENARIOS:
+        rs = [r for r in rows if r["scenario"] == name]
+        if not rs:
+            continue
+        rec = [r["recovered"] for r in rs]
+        z = np.array([x.get("law_z", np.nan) for x in rec], float)
+        cells = [f"{np.nanmean(z):+.2f} +- {np.nanstd(z):.2f} ({np.mean(np.abs(z) < 2):.0%})"
+                 if np.isfinite(z).any() else "-"]
+        if "w_inside_2se_share" in rec[0]:
+            tight = np.array([x["w_max_abs_err_tight_ms"] or np.nan for x in rec], float)
+            me = np.array([x["w_mean_err_ms"] for x in rec])
+            cells += [f"{np.mean([x['w_inside_2se_share'] for x in rec]):.0%}",
+                      f"{me.mean():+.3f} +- {me.std():.3f}",
+                      f"{np.nanmedian(tight):.2f} ({np.nanmax(tight):.2f})",
+                      f"{sum(bool(r['verdict'].get('split_leans_on_prior')) for r in rs)}/"
+                      f"{len(rs)}"]
+        else:
+            cells += ["-"] * 4
+        lines.append(f"| {rs[0]['description']} | {sum(r['right'] for r in rs)}/{len(rs)} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--out", type=Path, default=Path("docs/loop_scenarios.md"))
     ap.add_argument("--only", nargs="+", choices=sorted(SCENARIOS), default=None,
                     help="run only these scenarios (the table then lists only them)")
+    ap.add_argument("--summary", action="store_true",
+                    help="write the many-seed summary (law z, w coverage) instead of the table")
     a = ap.parse_args(argv)
     try:  # before any work: the table could not be saved
         check_writable(a.out.parent)
     except ConfigError as err:
         ap.error(str(err))
     rows = run(a.seeds, a.only)
+    if a.summary:
+        md = "# The loop over many seeds: its errors against its stated SEs\n\n"
+        md += seed_summary(rows, a.seeds)
+        atomic_write(a.out, lambda tmp: Path(tmp).write_text(md))
+        write_json_atomic(rows, a.out.with_suffix(".json"))
+        print(md)
+        return 0 if all(r["right"] for r in rows) else 1
     md = "# The loop on synthetic batches with known effects\n\n" + table(rows, a.seeds)
     blind = run(a.seeds, a.only, BLIND) if not a.only else []
     if blind:

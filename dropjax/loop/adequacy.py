@@ -31,8 +31,6 @@ __all__ = ["coverage_test", "residual_scan", "verdict"]
 FAMILY_P = 0.01         # the scan's family-wise false-alarm rate (Bonferroni over its tests;
                         # a trend's clustered z is read as Student's t with sondes - 1 df)
 Z_COVERAGE = 2.0        # coverage this many SEs below nominal: the model under-covers
-Z_NEAR_SURFACE = 2.0    # a fitted w this many prior SDs from 0 below the prior's surface
-                        # height: the drag / w split leans on the prior (docs/loop.md 7.5e)
 T_MIN_S = 60.0          # the scan leaves out the first minute (release transient)
 SCAN_LAYER_M = 250.0    # the height layers within which the scan compares sondes
 
@@ -184,12 +182,12 @@ SCALE_EFFECTS = ("drag_scale", "drag_vs_reynolds", "drag_scale_by_type", "drag_s
 
 
 def verdict(final_effects, alternatives, coverage, scan, se_with_shrinkage: bool = False,
-            w_prior_z: dict | None = None) -> dict:
+            split: dict | None = None) -> dict:
     """The loop's statement about its own answer (see the module docstring).
     ``se_with_shrinkage``: whether the stated SEs include the w prior's shrinkage (the final
     model's posterior sampled, ``posterior.samples``, or its Laplace approximation, the
-    default beside w); ``w_prior_z``: the fitted w against its prior
-    (``VerticalAirMotion.prior_z``), when the final model has w layers."""
+    default beside w); ``split``: ``split.split_check`` of the final model (w beside a drag
+    effect: whether the split between them rests on the w prior)."""
     named = list(final_effects)
     flagged = [s for s in scan if s["flagged"]]
     bits = [("named: " + ", ".join(named)) if named else "nothing beyond the file's model"]
@@ -230,26 +228,22 @@ def verdict(final_effects, alternatives, coverage, scan, se_with_shrinkage: bool
                     "which a drag scale beside w layers takes up (3x too small in the sampling "
                     "check of docs/loop.md 7.5c): posterior.samples=600 gives SEs that "
                     "include it")
-    leans = _leans_on_prior(named, w_prior_z)
-    if leans:
-        bits.append(leans)
-    return {"named": named, "model_adequate": adequate, "split_leans_on_prior": bool(leans),
+    if split and split["leans"]:
+        bits.append(_leans_on_prior(split))
+    return {"named": named, "model_adequate": adequate,
+            "split_leans_on_prior": bool(split and split["leans"]), "split": split,
             "alternatives": [(a["replace"], a["by"]) for a in alternatives],
             "coverage": coverage, "residual_scan": scan, "statement": "; ".join(bits) + "."}
 
 
-def _leans_on_prior(named, wz: dict | None) -> str:
-    """The sentence saying that the drag / w split rests on the surface prior, or ''. Near
-    the sea surface a drag error and w differ only in what the prior says of w there (it
-    vanishes at the surface); a fitted w far out in that prior means the data pull against
-    it, and the split, and so the law and the whole w profile, move with the prior's scales
-    (docs/loop.md 7.5e: 0.5 m/s w rising from the surface moved cd_scale 1.7 SE)."""
-    if not wz or not set(named) & set(SCALE_EFFECTS) or "vertical_air_motion" not in named:
-        return ""
-    if wz["near_surface_z"] <= Z_NEAR_SURFACE:
-        return ""
+def _leans_on_prior(split: dict) -> str:
+    """The sentence saying that the drag / w split rests on the surface prior
+    (``split.split_check``)."""
+    wz, (lo, hi) = split["prior_z"], split["w_per_pct_cd_ms"]
     return (f"the w profile near the sea surface is {wz['near_surface_z']:.1f} prior SDs from "
             f"0 ({wz['near_ms']:+.2f} m/s at {wz['near_z_m']:.0f} m, prior SD "
             f"{wz['near_prior_sd_ms']:.2f}): there a drag error and air motion are told apart "
             "by the prior alone, so the drag law may be off by about its SE and the w profile "
-            "shifted by as much at every height (effects.w_prior.surface_m sets that prior)")
+            f"shifted with it at every height (each 1 % of cd_scale moves w by {lo:.2f}-"
+            f"{hi:.2f} m/s, the same sign at every height, and effects.w_prior.surface_m "
+            "sets the prior there)")

@@ -46,8 +46,7 @@ from .candidates import (
 )
 from .cv import CVResult, Folds, cross_validate, gain, make_folds, score
 from .effects import EFFECTS, Ablated, Model, predict
-from .effects.base import layer_index
-from .effects.motion import VerticalAirMotion, layer_mean_scatter
+from .effects.motion import layer_mean_scatter
 from .features import FallSamples
 from .fit import fit_model, predict_heldout, shared_covariance
 from .laplace import laplace_summary
@@ -55,6 +54,7 @@ from .local import predict_shared_only
 from .predictive import predictive_check
 from .report import drag_by_height, mean_finite, rms_finite, w_profile
 from .settings import LoopError, LoopSettings
+from .split import split_check
 
 __all__ = ["run_loop_on_samples"]
 
@@ -367,23 +367,8 @@ def _checks(core: dict, current: Model, cur_cv: CVResult, S: FallSamples,
                               residual_scan(scan_parts, current.settings.group_by),
                               se_with_shrinkage=settings.posterior_samples > 0
                               or core.get("laplace") is not None,
-                              w_prior_z=_w_prior_z(current, S))
+                              split=split_check(current, S))
     log(f"verdict: {core['verdict']['statement']}")
-
-
-def _w_prior_z(model: Model, S: FallSamples) -> dict | None:
-    """The final model's w as the data give it (the fitted layer w minus the final
-    residual's layer mean, what the report's ``w_profile`` states, before the prior's
-    shrinkage) against its prior (``VerticalAirMotion.prior_z``), or None."""
-    if not model.has(VerticalAirMotion.name):
-        return None
-    st = model.settings
-    li = layer_index(S.z, st)
-    r = S.meas - predict(model, S)
-    n = np.bincount(li, minlength=st.n_layers())
-    mean_r = np.bincount(li, r, minlength=st.n_layers()) / np.maximum(n, 1)
-    return EFFECTS[VerticalAirMotion.name].prior_z(
-        model, S, VerticalAirMotion.fitted_w(model) - mean_r)
 
 
 def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
