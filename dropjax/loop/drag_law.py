@@ -142,10 +142,10 @@ def loop_drag_law(model: Model, S: FallSamples, core: dict, source: str = "") ->
              "reference_type": ref,
              "effective_gravity": ("g + z'' (vertical_acceleration)" if
                                    model.has("vertical_acceleration") else "g"),
-             "w_profile": {k: wp.get(k) for k in ("z_m", "w_ms", "se_ms", "se_law_ms",
-                                                   "se_total_ms", "se_laplace_ms", "layer_m",
-                                                   "sign", "from")
-                           if k in wp or k != "se_laplace_ms"},
+             "w_profile": {k: wp.get(k) for k in ("z_m", "w_ms", "w_data_ms", "se_ms",
+                                                   "se_law_ms", "se_total_ms", "se_laplace_ms",
+                                                   "layer_m", "sign", "from")
+                           if k in wp or k not in ("se_laplace_ms", "w_data_ms")},
              "noise": {k: (float(v) if isinstance(v, (int, float, np.floating)) else v)
                        for k, v in model.noise.items()},
              "heldout": core.get("heldout"),

@@ -37,7 +37,7 @@ def mean_finite(x) -> float:
     return float(np.mean(x)) if x.size else float("nan")
 
 
-def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None) -> dict:
+def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None, laplace_mean=None) -> dict:
     """The retrieved mean vertical air motion on the layer grid: the fitted layer w (when the
     model has ``vertical_air_motion``) minus the final residual's layer mean (w = -(measured -
     model) for a model without w).
@@ -52,7 +52,11 @@ def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None) -> dict:
     uncertainty, not the air's. ``laplace_sd``: the layers' posterior SDs of the Laplace
     approximation (``laplace.laplace_summary``, per layer of the grid; w beside a drag scale),
     which include the w prior's shrinkage that the sum above leaves out: ``se_total_ms`` is the
-    larger of the two, ``se_laplace_ms`` the Laplace SD."""
+    larger of the two, ``se_laplace_ms`` the Laplace SD. With ``laplace_mean`` (the layers'
+    posterior means, same grid) ``w_ms`` is the posterior mean, the estimate those SDs belong
+    to, and ``w_data_ms`` the layer mean above (docs/loop.md 7.5e: over 8 seeds of a Reynolds
+    law beside w layers aloft, RMS error 0.049 against 0.055 m/s, in the layers 3-7 sondes
+    cross 0.065 against 0.086 m/s)."""
     st = model.settings
     r = S.meas - predict(model, S)
     li = layer_index(S.z, st)
@@ -60,6 +64,7 @@ def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None) -> dict:
     w_fit = VerticalAirMotion.fitted_w(model)
     law_var = _law_part_of_w(model, S, li, law_cov)
     z_m, w_ms, se, se_law, se_tot, n_s, n_samp, se_lap = [], [], [], [], [], [], [], []
+    w_data = []
     for k in range(st.n_layers()):
         sel = li == k
         if sel.sum() < 5:
@@ -70,7 +75,8 @@ def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None) -> dict:
             if m.sum() >= 5:
                 per.append(np.mean(r[m]))
         z_m.append(0.5 * (edges[k] + edges[k + 1]))
-        w_ms.append(float(w_fit[k] - np.mean(r[sel])))
+        w_data.append(float(w_fit[k] - np.mean(r[sel])))
+        w_ms.append(w_data[-1] if laplace_mean is None else float(laplace_mean[k]))
         sd = float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else None
         se.append(sd)
         se_law.append(float(np.sqrt(law_var[k])))
@@ -81,9 +87,14 @@ def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None) -> dict:
         n_s.append(len(per))
         n_samp.append(int(sel.sum()))
     extra = {"se_laplace_ms": se_lap} if laplace_sd is not None else {}
+    if laplace_mean is not None:
+        extra["w_data_ms"] = w_data
     return {"z_m": z_m, "w_ms": w_ms, "se_ms": se, "se_law_ms": se_law, "se_total_ms": se_tot,
             **extra, "n_sondes": n_s, "n_samples": n_samp, "layer_m": st.layer_m,
-            "from": ("fitted vertical_air_motion layers minus the final residual's layer mean"
+            "from": ("the Laplace posterior mean of the vertical_air_motion layers (w_data_ms: "
+                     "the fitted layers minus the final residual's layer mean)"
+                     if laplace_mean is not None else
+                     "fitted vertical_air_motion layers minus the final residual's layer mean"
                      if model.has(VerticalAirMotion.name) else
                      "minus the final model's residual layer mean (vertical_air_motion was "
                      "not added: not significant)"),

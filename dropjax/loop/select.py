@@ -403,7 +403,8 @@ def _summary(steps, current, baseline, cur_cv, S, H, eval_name, counts) -> dict:
         "mean_residual_after_ms": (mean_finite(H.meas - predict_heldout(current, H)) if hold
                                    else mean_finite(S.meas - cur_cv.pred)),
         "w_profile": w_profile(current, S, (names, cov),
-                               lap["w_sd_ms"] if lap is not None else None),
+                               lap["w_sd_ms"] if lap is not None else None,
+                               lap["w_mean_ms"] if lap is not None else None),
         "laplace": lap,
         "shared_covariance": {"names": names, "cov": np.asarray(cov).tolist()},
         "drag_by_height": drag_by_height(current, S),

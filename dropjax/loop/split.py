@@ -26,7 +26,7 @@ SCALE_EFFECTS = ("drag_scale", "drag_vs_reynolds", "drag_scale_by_type", "drag_s
 
 def data_w(model: Model, S: FallSamples) -> np.ndarray:
     """The layer w as the data give it: the fitted layer w minus the final residual's layer
-    mean (what the report's ``w_profile`` states, before the prior's shrinkage)."""
+    mean (the report's ``w_profile.w_data_ms``, before the prior's shrinkage)."""
     st = model.settings
     li = layer_index(S.z, st)
     n = np.bincount(li, minlength=st.n_layers())
