@@ -204,6 +204,15 @@ def prepare(table: AeroTable, interp: str = "cubic") -> Interpolant:
     return Interpolant(alpha=table.alpha, values=vals, d2=d2)
 
 
+@partial(jax.jit, static_argnames=("interp",))
+def table_coefficients(table: AeroTable, alpha, interp: str = "cubic") -> jax.Array:
+    """`coefficients(prepare(table, interp), alpha)` as one compiled program, for a value
+    wanted outside jit (the release speed's CD at alpha = 0): run eagerly, `coefficients`'
+    twenty small operations were each dispatched and loaded from the compilation cache one
+    by one, ~0.3 s of every app's start-up."""
+    return coefficients(prepare(table, interp), jnp.asarray(alpha, table.alpha.dtype))
+
+
 def coefficients(itp: Interpolant, alpha: jax.Array) -> jax.Array:
     """CD, CL, CT at angle of attack `alpha` (radians, scalar), shape (3,).
 

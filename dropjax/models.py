@@ -229,8 +229,7 @@ class AlternativeModel:
 
     def reference_cd(self, cd, table, interp) -> float:
         """The table's CD at alpha = 0 (outside jit; `cd`, the point model's, is not flown)."""
-        return float(aero_mod.coefficients(aero_mod.prepare(table, interp),
-                                           jnp.asarray(0.0, table.alpha.dtype))[0])
+        return float(aero_mod.table_coefficients(table, 0.0, interp)[0])
 
     def pitch_frequency(self, table, rho, area, half_length, speed, inertia) -> float:
         """sqrt(q A l V^2 max|dCT/dalpha| / I), 1/s: the fastest pitch oscillation of the
