@@ -4,8 +4,8 @@
     python benchmarks/bench_apps.py --skip-1000 --json /tmp/apps.json            # ~6 min
     python benchmarks/bench_apps.py --quick --json /tmp/apps.json                # ~2 min
 
-Every run is the console command in a fresh process (`python -c "from dropjax.apps.X import
-main; main()" ...`, what `dropjax-X ...` runs), timed from start to exit, Python and JAX
+Every run is the console command in a fresh process (`python -c "import dropjax.apps.X as a;
+a.script()" ...`, what `dropjax-X ...` runs), timed from start to exit, Python and JAX
 start-up included; peak memory is that process's maximum resident set (`os.wait4`'s rusage).
 The field cache is the user's (`$DROPJAX_CACHE_DIR`, else `~/.cache/dropjax`: the fields are
 generated once before timing, not timed); JAX's compilation cache is a fresh folder of this
@@ -68,8 +68,11 @@ def run_cmd(app: str, args: list[str], run_dir: Path, env: dict, timeout: float,
     the app's own stage timings when its JSON has them."""
     env = dict(env)
     env["PYTHONPATH"] = os.pathsep.join([str(tree), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    cmd = [sys.executable, "-c", f"from dropjax.apps.{app} import main; main()", *args,
-           f"hydra.run.dir={run_dir}"]
+    # what `dropjax-X` runs: the app's console script (`script`: main(), then the process
+    # ends at once); a tree from before the console scripts had `main` only
+    code = (f"import dropjax.apps.{app} as a\n"
+            "getattr(a, 'script', a.main)()")
+    cmd = [sys.executable, "-c", code, *args, f"hydra.run.dir={run_dir}"]
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     log = open(run_dir.parent / f"{run_dir.name}.log", "w")

@@ -26,7 +26,15 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from dropjax.apps.shell import EXIT_BAD_INPUT, entry, output_dir, quiet_jax, run_app, use_precision
+from dropjax.apps.shell import (
+    EXIT_BAD_INPUT,
+    console,
+    entry,
+    output_dir,
+    quiet_jax,
+    run_app,
+    use_precision,
+)
 
 log = logging.getLogger("dropjax.calibrate")
 
@@ -93,6 +101,9 @@ def _main(cfg: DictConfig) -> float | None:
 def main() -> None:
     """Console-script entry point."""
     entry("dropjax-calibrate", _main)
+
+
+script = console(main)   # the console script: main(), then the process ends at once
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from dropjax.apps.shell import entry, output_dir, run_app
+from dropjax.apps.shell import console, entry, output_dir, run_app
 from dropjax.loop.settings import settings_from_config
 
 log = logging.getLogger("dropjax.loop")
@@ -119,6 +119,9 @@ def _main(cfg: DictConfig) -> None:
 def main() -> None:
     """Console-script entry point."""
     entry("dropjax-loop", _main)
+
+
+script = console(main)   # the console script: main(), then the process ends at once
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from dropjax.apps.shell import entry, output_dir, run_app, use_precision
+from dropjax.apps.shell import console, entry, output_dir, run_app, use_precision
 from dropjax.replay.run import ReplaySettings
 
 log = logging.getLogger("dropjax.replay")
@@ -126,6 +126,9 @@ def _main(cfg: DictConfig) -> float:
 def main() -> None:
     """Console-script entry point."""
     entry("dropjax-replay", _main)
+
+
+script = console(main)   # the console script: main(), then the process ends at once
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from dropjax.apps.shell import entry, output_dir, run_app, use_precision
+from dropjax.apps.shell import console, entry, output_dir, run_app, use_precision
 
 log = logging.getLogger("dropjax.retrieve")
 
@@ -117,6 +117,9 @@ def _main(cfg: DictConfig) -> None:
 def main() -> None:
     """Console-script entry point."""
     entry("dropjax-retrieve", _main)
+
+
+script = console(main)   # the console script: main(), then the process ends at once
 
 
 if __name__ == "__main__":

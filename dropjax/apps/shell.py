@@ -31,8 +31,8 @@ from pathlib import Path
 from dropjax.compile_cache import COMPILE_CACHE_ENV, compile_cache_dir, use_compile_cache
 
 __all__ = ["COMPILE_CACHE_ENV", "EXIT_BAD_INPUT", "EXIT_INTERNAL", "FAILED", "compile_cache_dir",
-           "entry", "output_dir", "preflight_or_exit", "quiet_jax", "run_app", "use_compile_cache",
-           "use_precision"]
+           "console", "end_process", "entry", "output_dir", "preflight_or_exit", "quiet_jax",
+           "run_app", "use_compile_cache", "use_precision"]
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERNAL = 1
@@ -69,10 +69,45 @@ def preflight_or_exit(app: str) -> None:
 
 
 def entry(app: str, hydra_main: Callable) -> None:
-    """An app's console script: the preflight (one line and exit 2 on a bad command line or
+    """An app's `main()`: the preflight (one line and exit 2 on a bad command line or
     output folder), then its `@hydra.main` function."""
     preflight_or_exit(app)
     hydra_main()
+
+
+def end_process(status: int = 0) -> None:
+    """End the process now that its work is done and written: the other threads joined, every
+    `atexit` function run (logging's flush among them), stdout and stderr flushed, then
+    `os._exit` instead of the interpreter's teardown of its modules and objects, which frees
+    what JAX, XLA, xarray and matplotlib built one object at a time (~0.5 s of every app's
+    run, measured; docs/performance.md). Only for a process whose program is the app: the
+    console scripts (`console`), never `main()` called by other code."""
+    import atexit
+    import os
+    import threading
+
+    for t in threading.enumerate():
+        if t is not threading.current_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
+            pass
+    os._exit(status)
+
+
+def console(main: Callable[[], None]) -> Callable[[], None]:
+    """An app's console script `dropjax-<app>` (pyproject's `[project.scripts]` names each
+    app's `script = console(main)`): `main()`, then `end_process()`. A failure leaves by
+    `sys.exit` as before."""
+    def script() -> None:
+        main()
+        end_process()
+
+    script.__doc__ = f"`{main.__module__}.main()`, then the process ends (`shell.end_process`)."
+    return script
 
 
 def output_dir() -> Path:

@@ -22,7 +22,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from dropjax.apps.shell import entry, output_dir, quiet_jax, run_app, use_precision
+from dropjax.apps.shell import console, entry, output_dir, quiet_jax, run_app, use_precision
 
 log = logging.getLogger("dropjax.simulate")
 
@@ -142,6 +142,9 @@ def _main(cfg: DictConfig) -> float:
 def main() -> None:
     """Console-script entry point."""
     entry("dropjax-simulate", _main)
+
+
+script = console(main)   # the console script: main(), then the process ends at once
 
 
 if __name__ == "__main__":
