@@ -10,9 +10,11 @@ TIME since the first usable sample. Residuals are measured minus simulated: ``vz
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
-__all__ = ["sonde_series", "compare", "band_table", "BAND_M"]
+__all__ = ["sonde_series", "on_host", "compare", "band_table", "BAND_M"]
 
 BAND_M = 2000.0  # m, the height bands of the summary
 
@@ -25,6 +27,14 @@ def sonde_series(traj, i: int) -> dict:
     keep = ~landed
     return {"t": tau[keep], "z": y[keep, 2], "vz": y[keep, 5], "x": y[keep, 0],
             "y": y[keep, 1], "t_land": float(np.asarray(traj.t_land[i]))}
+
+
+def on_host(traj) -> SimpleNamespace:
+    """The trajectory's t, y, landed and t_land as NumPy arrays (copied from the device once:
+    `sonde_series` of a device array ran four indexing programs and transfers per sonde,
+    ~20 ms a sonde)."""
+    return SimpleNamespace(**{k: np.asarray(getattr(traj, k)) for k in ("t", "y", "landed",
+                                                                       "t_land")})
 
 
 def _at_heights(z_sim, v_sim, zq):
@@ -66,6 +76,7 @@ def compare(batch, traj) -> dict:
     figures)."""
     sondes, series = [], []
     all_z, all_r = [], []
+    traj = on_host(traj)   # indexed per sonde below: NumPy slices, not a device op each
     for i, f in enumerate(batch.falls):
         s = sonde_series(traj, i)
         v_at = _at_heights(s["z"], s["vz"], f.z)

@@ -256,31 +256,40 @@ def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -
     def pad(th):
         return jnp.concatenate([th, jnp.zeros(2 - p, dt)]) if p < 2 else th
 
-    res_fn = jax.jit(lambda th: _weighted(pad(th), batch, meas, kw))
+    res_fn = lambda th: _weighted(pad(th), batch, meas, kw)  # noqa: E731
+    # one program, residuals and Jacobian together, evaluated at every trial point too: near
+    # the solution (where the fit ends, on an accepted step) a trial is accepted, and then
+    # its Jacobian is the next linearisation's and the covariance's. A residual-only trial
+    # (about a third of the cost) was followed by the full evaluation at the same point:
+    # every accepted step paid twice, and the fit once more at its end (~2 s of the 22 HALO
+    # RD41 sondes' 11 s); a rejected trial now costs the Jacobian it did not need.
     rj_fn = jax.jit(lambda th: (res_fn(th), jax.jacfwd(res_fn)(th)))
     th = jnp.asarray([np.log(start[0]), start[1]][:p], dt)
     t_c = time.perf_counter()
     r, J = rj_fn(th)
     t_compile = time.perf_counter() - t_c
     S = batch.n
-    st = {"r": r, "J": J, "fresh": True, "n_eval": 1, "first": True}
+    st = {"x": np.asarray(th, float), "r": r, "J": J, "n_eval": 1}
+
+    def at(x):
+        """(r, J) at `x`: the last evaluation's when it was there, else a new one."""
+        if not np.array_equal(st["x"], x):
+            st["r"], st["J"] = rj_fn(jnp.asarray(x, dt))
+            st["x"] = np.array(x, float)
+            st["n_eval"] += 1
+        return st["r"], st["J"]
 
     def linearize(x):
-        if not st["first"]:
-            st["r"], st["J"] = rj_fn(jnp.asarray(x, dt))
-            st["n_eval"] += 1
-        st["first"], st["fresh"] = False, True
-        Jm = np.asarray(st["J"], float).reshape(-1, p)
-        rv = np.asarray(st["r"], float).ravel()
+        r, J = at(x)
+        Jm = np.asarray(J, float).reshape(-1, p)
+        rv = np.asarray(r, float).ravel()
         return None, Jm.T @ rv, Jm.T @ Jm
 
     def trial(x):
-        r_new = res_fn(jnp.asarray(x, dt))
-        st["n_eval"] += 1
+        r_new, _ = at(x)
         return float(jnp.sum(r_new * r_new)) / S
 
     def stop(it, x, value, xn, vn, step, H):
-        st["fresh"] = False
         if progress is not None:
             progress(it + 1, vn, float(np.exp(xn[0])), float(xn[1]) if p == 2 else 0.0)
         return np.max(np.abs(step)) < tol
@@ -292,13 +301,8 @@ def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -
         res.reason, "converged" if res.step is not None
         and np.max(np.abs(res.step)) < 1e3 * tol else "stalled")
     t_fit = time.perf_counter() - t_c - t_compile
-    th = jnp.asarray(res.x, dt)
-    full = pad(th)
-    if not st["fresh"]:   # the last step was accepted: r, J are of the point before it
-        r, J = rj_fn(th)
-        st["n_eval"] += res.reason == "max_iter"
-    else:
-        r, J = st["r"], st["J"]
+    full = pad(jnp.asarray(res.x, dt))
+    r, J = at(res.x)   # the accepted last trial's: no evaluation
     # the clustered covariance from the already compiled Jacobian program (the same numbers
     # as `_clustered_cov`, without tracing and compiling the replay's Jacobian again)
     cov = _sandwich(full, np.asarray(J, float), np.asarray(r, float), p)
