@@ -256,7 +256,9 @@ def _fit_gauss_newton(batch, reynolds, re_ref, start, max_iter, tol, progress) -
     def pad(th):
         return jnp.concatenate([th, jnp.zeros(2 - p, dt)]) if p < 2 else th
 
-    res_fn = lambda th: _weighted(pad(th), batch, meas, kw)  # noqa: E731
+    def res_fn(th):
+        return _weighted(pad(th), batch, meas, kw)
+
     # one program, residuals and Jacobian together, evaluated at every trial point too: near
     # the solution (where the fit ends, on an accepted step) a trial is accepted, and then
     # its Jacobian is the next linearisation's and the covariance's. A residual-only trial
