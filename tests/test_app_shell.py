@@ -46,3 +46,45 @@ def test_extra_statuses_and_a_result(tmp_path):
         run_app("dropjax-test", _fail(Diverged("nan")), tmp_path, {Diverged: 3})
     assert ex.value.code == 3
     assert run_app("dropjax-test", lambda: 42, tmp_path) == 42
+
+
+CONSOLE = r"""
+import atexit, logging, sys, threading, time
+from pathlib import Path
+from dropjax.apps.shell import console
+
+out = Path(sys.argv[1])
+log = logging.getLogger("t")
+log.addHandler(logging.FileHandler(out / "log.txt"))
+log.setLevel(logging.INFO)
+
+def main():
+    atexit.register(lambda: (out / "atexit.txt").write_text("ran"))
+    threading.Thread(target=lambda: (time.sleep(0.3), (out / "thread.txt").write_text("done"))
+                     ).start()
+    log.info("the last line")
+    print("stdout line", end="")
+    if len(sys.argv) > 2:
+        sys.exit(int(sys.argv[2]))
+
+console(main)()
+print("never printed")
+"""
+
+
+@pytest.mark.parametrize("status", [None, 2])
+def test_console_script_ends_the_process_after_main(tmp_path, status):
+    """`console(main)`: after a finished `main()` the process ends at once (`end_process`),
+    with exit status 0, atexit functions run, threads joined, log and stdout flushed; a
+    failure leaves by `sys.exit` with its status as before."""
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", CONSOLE, str(tmp_path)]
+                       + ([str(status)] if status else []), capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == (status or 0), p.stderr
+    assert p.stdout == "stdout line"
+    assert (tmp_path / "log.txt").read_text().strip() == "the last line"
+    assert (tmp_path / "atexit.txt").read_text() == "ran"
+    assert (tmp_path / "thread.txt").read_text() == "done"
