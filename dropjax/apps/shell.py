@@ -17,8 +17,9 @@ called by the entry-point preflight `preflight_or_exit` before anything compiles
 run with the same shapes loads its programs instead of compiling them again.
 
 Each app is its settings (its `check_settings`, which `validate.ValidateFirst` runs before
-Hydra writes anything), its `run(cfg, out_dir)` and two lines here: `entry(app, hydra_main)`
-as its console script and `run_app(app, work, out_dir)` inside Hydra's main. Precision is
+Hydra writes anything), its `run(cfg, out_dir)` and three lines here: `entry(app, hydra_main)`
+as its `main()`, `script = console(main)` as its console script (the process ends as soon as
+the work is written: `end_process`) and `run_app(app, work, out_dir)` inside Hydra's main. Precision is
 set here only (`use_precision`): the library never switches `jax_enable_x64` itself.
 """
 from __future__ import annotations
