@@ -82,6 +82,7 @@ def test_console_script_ends_the_process_after_main(tmp_path, status):
 
     p = subprocess.run([sys.executable, "-c", CONSOLE, str(tmp_path)]
                        + ([str(status)] if status else []), capture_output=True, text=True,
+                       check=False,
                        timeout=120)
     assert p.returncode == (status or 0), p.stderr
     assert p.stdout == "stdout line"
