@@ -241,17 +241,19 @@ def main(argv=None) -> int:
 
     if "simulate" in cases:
         one("simulate_small_cold_s", "simulate", ["ensemble=small"])
-        for _ in range(1 if a.quick else 2):
+        for _ in range(1 if a.quick else 3):
             one("simulate_small_warm_s", "simulate", ["ensemble=small"], baseline=True)
     if "pipeline" in cases:
         p = ["experiment=paper", "field.method=fast"]
         one("pipeline_paper_cold_s", "simulate", p)
-        one("pipeline_paper_warm_s", "simulate", p, baseline=True)
+        for _ in range(1 if a.quick else 3):   # the shared VM's speed swings by up to 1.5x
+            one("pipeline_paper_warm_s", "simulate", p, baseline=True)
     halo = sorted(REAL.glob("HALO/2024*/Level_1/*QC.nc"))
     if "calibrate" in cases and halo:
         c = ["target=drag_law", "data=files", f"data.path={REAL}/HALO/2024*/Level_1/*QC.nc"]
         one("calibrate_drag_law_24_cold_s", "calibrate", c)
-        one("calibrate_drag_law_24_warm_s", "calibrate", c, baseline=True)
+        for _ in range(1 if a.quick else 3):   # 15-24 s on the same quiet machine, run to run
+            one("calibrate_drag_law_24_warm_s", "calibrate", c, baseline=True)
     for n in sizes:
         folders = hydra_list(write_sondes(data, n))
         if "loop" in cases:
