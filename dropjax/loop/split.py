@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .adequacy import SCALE_EFFECTS
 from .effects import EFFECTS, Model, VerticalAirMotion, predict
 from .effects.base import layer_index
 from .features import FallSamples
@@ -21,7 +22,6 @@ __all__ = ["Z_NEAR_SURFACE", "data_w", "split_check"]
 
 Z_NEAR_SURFACE = 2.0    # a data w this many prior SDs from 0 below the prior's surface
                         # height: the drag / w split leans on the prior
-SCALE_EFFECTS = ("drag_scale", "drag_vs_reynolds", "drag_scale_by_type", "drag_scale_by_group")
 
 
 def data_w(model: Model, S: FallSamples) -> np.ndarray:
