@@ -34,7 +34,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.interpolate import make_smoothing_spline
 
 
 def lam_for_scale(scale: float, spacing: float) -> float:
@@ -63,6 +62,8 @@ def smooth_profile(z: np.ndarray, y: np.ndarray, scale: float) -> np.ndarray:
     if zs.size < 5:
         return out
     h = (zs[-1] - zs[0]) / (zs.size - 1)
+    from scipy.interpolate import make_smoothing_spline  # the reference only: not at import
+
     spl = make_smoothing_spline(zs, ys, lam=lam_for_scale(scale, h))
     out[ok] = spl(z[ok])
     return out
