@@ -79,11 +79,17 @@ def _drop_start(model, params, wind, t_release, release: Release, dt):
 
 def _steps(f, carry, dt, n_inner: int, z_ground):
     """`n_inner` masked RK4 steps of one drop; `carry` = (k, y, landed, t_land), k the step
-    count since release. A landed sonde is frozen; its landing time is interpolated in the step."""
+    count since release. A landed sonde is frozen; its landing time is interpolated in the step.
+
+    The right-hand side is one nested `jit` of `f`, traced (and batched, under `vmap`) once for
+    the four RK4 stages instead of four times: tracing the ensemble is most of a warm run's
+    `compile_s`; XLA inlines the calls."""
+    f_once = jax.jit(f)
+
     def inner(carry, _):
         k, y, landed, t_land = carry
         tau = k * dt
-        y_new = rk4_step(f, tau, y, dt)
+        y_new = rk4_step(f_once, tau, y, dt)
         hit = (~landed) & (y_new[2] <= z_ground)
         frac = jnp.clip((y[2] - z_ground) / jnp.where(hit, y[2] - y_new[2], 1.0), 0.0, 1.0)
         t_land = jnp.where(hit, tau + frac * dt, t_land)
