@@ -7,6 +7,7 @@ result is checked physical (`sanity.Results`) before it is written.
 """
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -160,11 +161,8 @@ def run_experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
     """Retrieve every sonde's wind, composite, score against the field's own statistics
     (and, with `compare_models`, fly the model's counterpart on the same releases), write
     profiles.nc and the figures into `out_dir`; returns the scores for summary.json."""
-    import dataclasses
-
     from . import composite as comp
     from . import pipeline
-    from .models import get_model
     from .output import profiles_dataset, write_atomic
 
     bins = comp.Bins.regular(int(cfg.composite.n_bins), float(cfg.composite.width))
@@ -181,22 +179,45 @@ def run_experiment(cfg, sim, traj, field_ds, out_dir, timing) -> dict:
         u_on_bins = on_bins["vx"]
     check_scores(scores, r, bins, cfg)
     out = dict(scores)
-    if cfg.compare_models:
-        sim2 = dataclasses.replace(sim, model=get_model(sim.model.counterpart))
-        traj2 = integrate(sim2, timing, tag="_other_model")
-        r2 = pipeline.sonde_velocities(traj2)   # x' only: no retrieval is compared
-        d = u_on_bins - pipeline.profiles_on_bins(r2, bins, "vx")
-        per_drop = np.nanmax(np.abs(d), axis=1)
-        out["max_model_difference_ms"] = float(np.nanmax(per_drop))
-        out["model_difference_median_of_drop_max_ms"] = float(np.nanmedian(per_drop))
-    with timing("write_s"):
-        write_atomic(profiles_dataset(bins, prof, r, on_bins, sim.info, cfg.retrieval.method,
-                                      cfg.retrieval.derivatives, vertical_key(cfg.vertical, r),
-                                      float(cfg.composite.width)), out_dir / "profiles.nc")
-    if cfg.figures:
+    drawing, t0 = None, time.perf_counter()
+    if cfg.figures:  # in a forked process beside the rest of the run: most of them with a
+        # second model to fly, half of them without (each figure ~0.15-0.25 s)
+        n_beside = 4 if cfg.compare_models else 3
+        drawing = figures(out_dir, bins, prof, r, sim.info.model, n_beside).start()
+    started = time.perf_counter() - t0
+    try:
+        if cfg.compare_models:
+            out.update(_compare_models(sim, timing, bins, u_on_bins))
+        with timing("write_s"):
+            write_atomic(profiles_dataset(bins, prof, r, on_bins, sim.info, cfg.retrieval.method,
+                                          cfg.retrieval.derivatives, vertical_key(cfg.vertical, r),
+                                          float(cfg.composite.width)), out_dir / "profiles.nc")
+    except BaseException:
+        if drawing is not None:
+            drawing.wait()   # no drawing process outlives a failed run
+        raise
+    if drawing is not None:
         with timing("figures_s"):
-            figures(out_dir, bins, prof, r, sim.info.model)
+            drawing.finish()
+        timing["figures_s"] = round(timing["figures_s"] + started, 4)
     return out
+
+
+def _compare_models(sim, timing, bins, u_on_bins) -> dict:
+    """Fly the model's counterpart on the same releases: how far its x' profiles are from
+    this model's (`u_on_bins`)."""
+    import dataclasses
+
+    from . import pipeline
+    from .models import get_model
+
+    sim2 = dataclasses.replace(sim, model=get_model(sim.model.counterpart))
+    traj2 = integrate(sim2, timing, tag="_other_model")
+    r2 = pipeline.sonde_velocities(traj2)   # x' only: no retrieval is compared
+    d = u_on_bins - pipeline.profiles_on_bins(r2, bins, "vx")
+    per_drop = np.nanmax(np.abs(d), axis=1)
+    return {"max_model_difference_ms": float(np.nanmax(per_drop)),
+            "model_difference_median_of_drop_max_ms": float(np.nanmedian(per_drop))}
 
 
 def vertical_key(vm, r: dict) -> str:
@@ -212,19 +233,24 @@ def vertical_key(vm, r: dict) -> str:
     return wkey if f"w_{wkey}" in r else "conventional"
 
 
-def figures(out_dir, bins, prof, r, model):
+def figures(out_dir, bins, prof, r, model, beside: int = 0):
     """The figures of one run (mean and turbulence intensity, w and flux errors, the
-    vertical accelerations) under `out_dir`/figures."""
+    vertical accelerations) under `out_dir`/figures, as a `plots.Drawing` not yet started:
+    `beside` of them to be drawn in a forked process (`start()`), the rest by `finish()`."""
     from . import plots
 
     z = bins.centres
     fig = Path(out_dir) / "figures"
-    plots.mean_and_ti(z, prof, fig / "mean_ti.png", f"{model} model")
+    prof = {k: np.asarray(v) for k, v in prof.items()}   # numpy only, before any fork
+    jobs = [(plots.mean_and_ti, (z, prof, fig / "mean_ti.png", f"{model} model"))]
     if "ti_raw_filt" in prof:
-        plots.mean_and_ti(z, prof, fig / "mean_ti_filtered.png", f"{model} model, filtered",
-                          filtered=True)
-    plots.vertical_errors(z, prof, ["conventional", "eq19"], fig / "w_error.png")
-    plots.vertical_errors(z, prof, ["conventional", "eq19_fd_const_cd", "eq19_const_cd", "eq19"],
-                          fig / "w_error_variants.png")
-    plots.flux_errors(z, prof, ["conventional", "eq19"], fig / "flux_error.png")
-    plots.accel_histogram(r["az"][r["valid"]], fig / "vertical_accel.png", f"{model} model")
+        jobs.append((plots.mean_and_ti, (z, prof, fig / "mean_ti_filtered.png",
+                                         f"{model} model, filtered", True)))
+    jobs += [(plots.vertical_errors, (z, prof, ["conventional", "eq19"], fig / "w_error.png")),
+             (plots.vertical_errors, (z, prof, ["conventional", "eq19_fd_const_cd",
+                                                "eq19_const_cd", "eq19"],
+                                      fig / "w_error_variants.png")),
+             (plots.flux_errors, (z, prof, ["conventional", "eq19"], fig / "flux_error.png")),
+             (plots.accel_histogram, (np.asarray(r["az"])[np.asarray(r["valid"])],
+                                      fig / "vertical_accel.png", f"{model} model"))]
+    return plots.Drawing(jobs, beside=min(beside, len(jobs)))

@@ -3,10 +3,17 @@
 Figures are `matplotlib.figure.Figure` objects drawn by the Agg canvas directly: no pyplot (its
 import and figure manager cost a second of start-up), no backend switched for the process,
 nothing to close (a figure is freed with its last reference).
+
+`Drawing` draws a list of figures on two cores: some in a forked child process while this one
+goes on with its work, the rest here (matplotlib is pure Python under one lock: a second
+thread would not draw in parallel).
 """
 
 from __future__ import annotations
 
+import os
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -127,3 +134,69 @@ def coefficients(tables: dict, path):
         ax[i].grid(alpha=0.3)
     ax[0].legend(fontsize=7)
     return _save(fig, path)
+
+
+class Drawing:
+    """Figure `jobs` (`(function, args)` pairs, arguments numpy arrays and plain values) drawn
+    on two cores: `start()` forks a child that draws the first `beside` of them and exits,
+    `finish()` draws the rest here, then waits for the child. Without `os.fork` (not Linux)
+    or with `beside=0`, `finish()` draws them all here; a child that failed, was killed or
+    took over `timeout` s is ended and its figures drawn here (so an error is raised here,
+    with its traceback). The figures are the same files, byte for byte, either way.
+
+    Only numpy and matplotlib run in the child: no JAX, no logging (a forked JAX process must
+    never call into XLA, whose threads are not in the child), and it leaves by `os._exit`
+    (no atexit functions, no buffers flushed twice)."""
+
+    def __init__(self, jobs, beside: int, timeout: float = 300.0):
+        self.jobs, self.timeout, self.pid = list(jobs), timeout, None
+        self.beside = beside if hasattr(os, "fork") and sys.platform.startswith("linux") else 0
+
+    def start(self) -> Drawing:
+        if not self.beside or not self.jobs:
+            return self
+        import warnings
+
+        _figure()  # matplotlib imported (and its font cache read) once, here, for both
+        with warnings.catch_warnings():  # jax's at-fork warning: the child never calls JAX
+            warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
+            pid = os.fork()
+        if pid == 0:  # the child: draw, then leave at once, whatever happened
+            status = 1
+            try:
+                for fn, args in self.jobs[:self.beside]:
+                    fn(*args)
+                status = 0
+            finally:
+                os._exit(status)
+        self.pid = pid
+        return self
+
+    def finish(self) -> None:
+        """Draw this process's share, wait for the child's; its share again here if it failed."""
+        child = self.pid is not None
+        try:
+            for fn, args in self.jobs[self.beside:] if child else self.jobs:
+                fn(*args)
+        finally:
+            ok = self.wait()
+        if child and not ok:
+            for fn, args in self.jobs[:self.beside]:
+                fn(*args)
+
+    def wait(self) -> bool:
+        """Wait for the child (ended after `timeout` s); whether it drew its share. Also what a
+        run that fails before `finish()` calls, so that no child outlives it."""
+        if self.pid is None:
+            return True
+        pid, self.pid = self.pid, None
+        deadline = time.monotonic() + self.timeout
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                return os.waitstatus_to_exitcode(status) == 0
+            if time.monotonic() > deadline:
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
+                return False
+            time.sleep(0.005)
