@@ -71,9 +71,10 @@ def check_pipeline_options(cfg) -> None:
         raise ConfigError("invalid configuration:\n  " + "\n  ".join(errs))
 
 
-def integrate(sim, timing, tag=""):
+def integrate(sim, timing, tag="", meanwhile=None):
     """Compile and fly the ensemble of `sim`, timed per stage (`compile<tag>_s`,
-    `integrate<tag>_s`); returns the `Trajectory`."""
+    `integrate<tag>_s`); returns the `Trajectory`. `meanwhile()`, if given, runs here while
+    XLA flies the ensemble on its own threads (its time is in `integrate<tag>_s`)."""
     import jax
 
     from .integrate import release_is_per_drop, simulate_ensemble, simulate_ensemble_per_drop
@@ -85,8 +86,10 @@ def integrate(sim, timing, tag=""):
             sim.model, sim.params, sim.wind, sim.release_times, sim.release, sim.dt,
             n_inner=sim.n_inner, n_save=sim.n_save, interp=sim.interp).compile()
     with timing(f"integrate{tag}_s"):
-        traj = jax.block_until_ready(compiled(sim.params, sim.wind, sim.release_times,
-                                              sim.release, sim.dt))
+        traj = compiled(sim.params, sim.wind, sim.release_times, sim.release, sim.dt)
+        if meanwhile:
+            meanwhile()
+        traj = jax.block_until_ready(traj)
     return traj
 
 

@@ -30,6 +30,11 @@ def _figure(nrows=1, ncols=1, figsize=(5, 5), **kw):
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
+def load_matplotlib() -> None:
+    """Import what drawing needs (~0.5 s) and read the font cache, ahead of the first figure."""
+    _figure()
+
+
 def _save(fig, path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -157,7 +162,7 @@ class Drawing:
             return self
         import warnings
 
-        _figure()  # matplotlib imported (and its font cache read) once, here, for both
+        load_matplotlib()  # once, here, for both processes
         with warnings.catch_warnings():  # jax's at-fork warning: the child never calls JAX
             warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
             pid = os.fork()

@@ -70,7 +70,8 @@ def _run(cfg, out_dir: Path, timing, fcfg) -> dict:
     log.info("model=%s inertia=%s (%.5f kg m2) aero=%s  %d drops, %d samples at %.2f s, dt=%g s",
              info.model, info.inertia_case, info.inertia_kg_m2, info.aero_flow, n, sim.n_save,
              info.save_dt_s, info.dt_s)
-    traj = experiment.integrate(sim, timing)
+    # the figures' matplotlib import while the ensemble flies (the field's run draws them)
+    traj = experiment.integrate(sim, timing, meanwhile=gridded and cfg.figures and _matplotlib)
     log.info("compiled in %.2f s, integrated in %.3f s", timing["compile_s"], timing["integrate_s"])
     experiment.check_trajectories(traj, sim, cfg)
     not_landed = int((~jax.numpy.isfinite(traj.t_land)).sum())
@@ -90,6 +91,12 @@ def _run(cfg, out_dir: Path, timing, fcfg) -> dict:
     atomic_write(out_dir / "summary.json", lambda tmp: Path(tmp).write_text(text))
     log.info("wrote %s", out_dir)
     return summary
+
+
+def _matplotlib():
+    from dropjax.plots import load_matplotlib
+
+    load_matplotlib()
 
 
 def check_settings(cfg):
