@@ -146,14 +146,15 @@ class Drawing:
     on two cores: `start()` forks a child that draws the first `beside` of them and exits,
     `finish()` draws the rest here, then waits for the child. Without `os.fork` (not Linux)
     or with `beside=0`, `finish()` draws them all here; a child that failed, was killed or
-    took over `timeout` s is ended and its figures drawn here (so an error is raised here,
+    took over `timeout` s (its share takes ~0.5 s; a child stuck on a lock another thread held
+    at the fork must not hold the run for long) is ended and its figures drawn here (so an error is raised here,
     with its traceback). The figures are the same files, byte for byte, either way.
 
     Only numpy and matplotlib run in the child: no JAX, no logging (a forked JAX process must
     never call into XLA, whose threads are not in the child), and it leaves by `os._exit`
     (no atexit functions, no buffers flushed twice)."""
 
-    def __init__(self, jobs, beside: int, timeout: float = 300.0):
+    def __init__(self, jobs, beside: int, timeout: float = 60.0):
         self.jobs, self.timeout, self.pid = list(jobs), timeout, None
         self.beside = beside if hasattr(os, "fork") and sys.platform.startswith("linux") else 0
 
