@@ -119,7 +119,8 @@ def main(argv=None):
 
     from dropjax import integrate, sharding
 
-    f = lambda x: jnp.asarray(x, jnp.float64)
+    def f(x):
+        return jnp.asarray(x, jnp.float64)
     dt, n_inner = 0.05, 10
     uvw = bl.smooth_field(nt=args.nt)
     rts = f(np.linspace(0.0, (args.nt - 1) * 0.1 - (args.n_save * n_inner * dt + 1.0),

@@ -134,7 +134,8 @@ class DragLaw:
 
         if reynolds is None:
             reynolds = bool(np.any(np.asarray(beta) != 0.0))
-        f = lambda x: jnp.asarray(x, dtype=dtype)
+        def f(x):
+            return jnp.asarray(x, dtype=dtype)
         return cls(cd_scale=f(cd_scale), beta=f(beta), re_ref=f(re_ref), reynolds=reynolds)
 
     def cd(self, cd, re=None):

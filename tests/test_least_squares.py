@@ -19,7 +19,8 @@ def test_fit_residual_reaches_the_least_squares_point():
     gradient J'r vanishes there (checked against a central-difference J; to the bias of the
     forward-difference Jacobian the fit steps with, ~1e-6 of |J| |r|)."""
     t, y = _exp_problem()
-    fun = lambda x: x[0] * np.exp(-x[1] * t) - y
+    def fun(x):
+        return x[0] * np.exp(-x[1] * t) - y
     x, cost, _ = fit_residual(fun, np.array([1.0, 0.1]), rtol=1e-15, xtol=1e-13, max_iter=200)
     h = 1e-7
     J = np.stack([(fun(x + h * e) - fun(x - h * e)) / (2 * h) for e in np.eye(2)], axis=1)
@@ -31,7 +32,8 @@ def test_fit_residual_reaches_the_least_squares_point():
 
 def test_bounds_hold_a_parameter_whose_descent_points_outwards():
     t, y = _exp_problem()
-    fun = lambda x: x[0] * np.exp(-x[1] * t) - y
+    def fun(x):
+        return x[0] * np.exp(-x[1] * t) - y
     x, _, _ = fit_residual(fun, np.array([1.0, 0.1]), np.array([0.0, 0.0]),
                            np.array([10.0, 0.5]))
     assert x[1] == pytest.approx(0.5)          # the unbounded optimum (0.7) is outside
@@ -42,7 +44,8 @@ def test_the_callers_stop_rule_and_damping_schedule_are_used():
     minimum after the first accepted step."""
     A = np.array([[3.0, 1.0], [1.0, 2.0]])
     b = np.array([1.0, -1.0])
-    cost = lambda x: float(x @ A @ x - 2 * b @ x)
+    def cost(x):
+        return float(x @ A @ x - 2 * b @ x)
     seen = []
 
     def stop(it, x, value, xn, vn, step, H):

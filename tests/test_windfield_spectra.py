@@ -18,7 +18,8 @@ P64 = params_from_config(CFG, dtype="float64")
 def test_von_karman_spectra_integrate_to_the_variance(spectrum, sigma, length, speed):
     # integrate f S(f) in ln f over 32 e-folds around U / L. ESDU's constants are rounded
     # (70.8 for (2 pi 1.339)^2 = 70.78 ...), so the integral is sigma^2 (1 - 1.5e-4).
-    g = lambda s: float(np.exp(s) * spectrum(np.exp(s), sigma, length, speed))
+    def g(s):
+        return float(np.exp(s) * spectrum(np.exp(s), sigma, length, speed))
     s0 = np.log(speed / length)
     total = quad(g, s0 - 16, s0 + 16, limit=400, epsabs=1e-12, epsrel=1e-10)[0]
     assert total == pytest.approx(sigma**2, rel=3e-4)
@@ -148,7 +149,8 @@ def test_kaimal_form_integrates_to_its_closed_form_and_has_its_slopes():
     assert total == pytest.approx(14.0 / (9.6 * 1.4), rel=1e-9)  # = 25/24
     from dropjax.windfield.spectra import KAIMAL_TOTAL
     assert KAIMAL_TOTAL == pytest.approx(25.0 / 24.0, rel=1e-14)
-    slope = lambda f: (np.log(_kaimal_form(f * 1.01)) - np.log(_kaimal_form(f))) / np.log(1.01)
+    def slope(f):
+        return (np.log(_kaimal_form(f * 1.01)) - np.log(_kaimal_form(f))) / np.log(1.01)
     assert slope(1e-6) == pytest.approx(1.0, abs=1e-4)
     # f Co -> f^(1 - 2.4) = f^-1.4, i.e. Co ~ n^-2.4: the fit's asymptote, within 0.07 of
     # Kaimal's inertial-range -4/3 (Co ~ n^-7/3)
@@ -157,7 +159,8 @@ def test_kaimal_form_integrates_to_its_closed_form_and_has_its_slopes():
     # the solari_piccardo tail: f Co ~ f^-8/3 (Co ~ n^-11/3)
     prof = profiles(P64, jnp.asarray([50.0]))
     from dropjax.windfield import point_spectra
-    co = lambda n: float(point_spectra(P64, jnp.asarray([50.0]), jnp.asarray([n]), prof)[3][0, 0])
+    def co(n):
+        return float(point_spectra(P64, jnp.asarray([50.0]), jnp.asarray([n]), prof)[3][0, 0])
     sp = (np.log(-1.01e3 * co(1.01e3)) - np.log(-1e3 * co(1e3))) / np.log(1.01)
     assert sp == pytest.approx(-8.0 / 3.0, abs=1e-3)
 

@@ -68,7 +68,8 @@ def unit_phasors(key, ks, m: int, dtype):
 
     **Returns:** `(cos, sin)`, each (len(ks), m).
     """
-    draw = lambda k: jax.random.uniform(jax.random.fold_in(key, k), (m,), dtype=dtype)
+    def draw(k):
+        return jax.random.uniform(jax.random.fold_in(key, k), (m,), dtype=dtype)
     theta = 2.0 * jnp.pi * jax.vmap(draw)(ks)
     return jnp.cos(theta), jnp.sin(theta)
 

@@ -69,7 +69,8 @@ def params_from_config(cfg, dtype=None) -> SpectralParams:
     """`SpectralParams` from a `FieldConfig` (arrays of `dtype`, default the config's)."""
     dtype = dtype or cfg.dtype
     duw = cfg.decay_uw if cfg.decay_uw is not None else 0.5 * (cfg.decay[0] + cfg.decay[2])
-    a = lambda x: jnp.asarray(x, dtype=dtype)
+    def a(x):
+        return jnp.asarray(x, dtype=dtype)
     kaimal = 1.0 if getattr(cfg, "cospectrum", "solari_piccardo") == "kaimal" else 0.0
     return SpectralParams(a(cfg.ustar), a(cfg.z0), a(cfg.coriolis), a(cfg.decay), a(duw),
                           a(cfg.cospec_a), a(kaimal))
