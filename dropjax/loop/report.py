@@ -16,6 +16,7 @@ from ..output import atomic_write, json_ready
 from .effects import EFFECTS, VerticalAirMotion, layer_index, predict, predict_parts
 from .features import FallSamples
 from .spectra import peak_prominence
+from .split import data_w
 
 __all__ = ["band_table", "build_report", "drag_by_height", "mean_finite", "rms_finite",
            "w_profile", "write_report_atomic"]
@@ -61,7 +62,7 @@ def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None, laplace_mean
     r = S.meas - predict(model, S)
     li = layer_index(S.z, st)
     edges = st.layer_edges()
-    w_fit = VerticalAirMotion.fitted_w(model)
+    w_layer = data_w(model, S, r)
     law_var = _law_part_of_w(model, S, li, law_cov)
     z_m, w_ms, se, se_law, se_tot, n_s, n_samp, se_lap = [], [], [], [], [], [], [], []
     w_data = []
@@ -75,7 +76,7 @@ def w_profile(model, S: FallSamples, law_cov=None, laplace_sd=None, laplace_mean
             if m.sum() >= 5:
                 per.append(np.mean(r[m]))
         z_m.append(0.5 * (edges[k] + edges[k + 1]))
-        w_data.append(float(w_fit[k] - np.mean(r[sel])))
+        w_data.append(float(w_layer[k]))
         w_ms.append(w_data[-1] if laplace_mean is None else float(laplace_mean[k]))
         sd = float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else None
         se.append(sd)

@@ -24,13 +24,15 @@ Z_NEAR_SURFACE = 2.0    # a data w this many prior SDs from 0 below the prior's 
                         # height: the drag / w split leans on the prior
 
 
-def data_w(model: Model, S: FallSamples) -> np.ndarray:
+def data_w(model: Model, S: FallSamples, resid=None) -> np.ndarray:
     """The layer w as the data give it: the fitted layer w minus the final residual's layer
-    mean (the report's ``w_profile.w_data_ms``, before the prior's shrinkage)."""
+    mean (the report's ``w_profile.w_data_ms``, before the prior's shrinkage); ``resid``:
+    that residual, measured - model, when the caller has it."""
     st = model.settings
     li = layer_index(S.z, st)
+    r = S.meas - predict(model, S) if resid is None else resid
     n = np.bincount(li, minlength=st.n_layers())
-    mean_r = np.bincount(li, S.meas - predict(model, S), minlength=st.n_layers())
+    mean_r = np.bincount(li, r, minlength=st.n_layers())
     return VerticalAirMotion.fitted_w(model) - mean_r / np.maximum(n, 1)
 
 
@@ -43,10 +45,11 @@ def split_check(model: Model, S: FallSamples) -> dict | None:
     without w or without a drag effect."""
     if not model.has(VerticalAirMotion.name) or not any(model.has(n) for n in SCALE_EFFECTS):
         return None
-    wz = EFFECTS[VerticalAirMotion.name].prior_z(model, S, data_w(model, S))
+    pred = predict(model, S)
+    wz = EFFECTS[VerticalAirMotion.name].prior_z(model, S, data_w(model, S, S.meas - pred))
     st = model.settings
     li = layer_index(S.z, st)
     n = np.bincount(li, minlength=st.n_layers())
-    v = np.bincount(li, predict(model, S), minlength=st.n_layers())[n > 0] / n[n > 0]
+    v = np.bincount(li, pred, minlength=st.n_layers())[n > 0] / n[n > 0]
     return {"prior_z": wz, "leans": bool(wz["near_surface_z"] > Z_NEAR_SURFACE),
             "w_per_pct_cd_ms": [float(0.005 * np.min(v)), float(0.005 * np.max(v))]}

@@ -152,7 +152,7 @@ class VerticalAirMotion(Effect):
         sd = np.sqrt(np.diag(w_prior_covariance(st)))
         e = st.layer_edges()
         zc = 0.5 * (e[:-1] + e[1:])
-        near = np.flatnonzero((zc < st.w_prior_surface_m) & (cnt > 0)) if w.any() else []
+        near = np.flatnonzero((zc < st.w_prior_surface_m) & (cnt > 0))
         k = int(near[np.argmax(np.abs(w[near]) / np.maximum(sd[near], 1e-9))]) \
             if len(near) else 0
         return {"column_mean_ms": col, "column_mean_z": abs(col) / st.w_prior_column_mean_sd_ms,
